@@ -1,0 +1,427 @@
+"""The GP dynamics model: a batch of ``E`` independent exact GPs (math.md Sec. 1).
+
+Inputs are control-augmented states ``x~ = [x; u]`` (`n x D~`, ``D~ = D + F``);
+targets are state differences ``Delta = x_{t+1} - x_t`` (`n x E`). Each target has
+its own GP with zero mean, an ARD squared-exponential kernel with signal variance
+``alpha_a^2`` and a Gaussian likelihood with noise ``sigma_a^2``: a GPyTorch
+``ExactGP`` with ``batch_shape = E``.
+
+The propagators need the trained GP in PILCO's notation: ``beta_a = Kn_a^-1 y_a``,
+``iK_a = Kn_a^-1``, ``Lambda_a^-1`` and ``alpha_a^2``. :class:`GPDynamicsModel`
+computes these with its own float64 Cholesky factorisation and caches them until
+a hyper-parameter changes (GPyTorch's prediction caches are never relied on).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import gpytorch
+import torch
+from torch import Tensor, nn
+
+__all__ = ["GPDynamicsModel", "BatchExactGP", "FitConfig", "ModelCache"]
+
+
+class BatchExactGP(gpytorch.models.ExactGP):
+    """``E`` independent exact GPs sharing inputs, as one GPyTorch model.
+
+    Args:
+        train_x: `E x n x D~` training inputs (the same inputs, masked per target).
+        train_y: `E x n` training targets.
+        likelihood: a batch ``GaussianLikelihood`` with ``batch_shape = E``.
+    """
+
+    def __init__(
+        self, train_x: Tensor, train_y: Tensor, likelihood: gpytorch.likelihoods.GaussianLikelihood
+    ) -> None:
+        super().__init__(train_x, train_y, likelihood)
+        E, _, D = train_x.shape
+        batch = torch.Size([E])
+        self.mean_module = gpytorch.means.ZeroMean(batch_shape=batch)
+        self.covar_module = gpytorch.kernels.ScaleKernel(
+            gpytorch.kernels.RBFKernel(ard_num_dims=D, batch_shape=batch), batch_shape=batch
+        )
+
+    def forward(self, x: Tensor) -> gpytorch.distributions.MultivariateNormal:
+        return gpytorch.distributions.MultivariateNormal(self.mean_module(x), self.covar_module(x))
+
+
+@dataclass
+class FitConfig:
+    """Settings of evidence maximisation.
+
+    Attributes:
+        max_iter: L-BFGS iterations.
+        lr: L-BFGS step size (a strong-Wolfe line search runs inside each step).
+        noise_floor: lower bound of the noise *standard deviation* relative to
+            ``std(y)``; keeps the Cholesky factorisation of ``K + sigma^2 I`` safe
+            once data are nearly noise free.
+        max_snr: soft upper bound of the signal-to-noise ratio ``alpha / sigma``.
+        max_lengthscale_ratio: soft bound of ``l / std(X)`` (both ways).
+        penalty_power: exponent of PILCO's soft penalty (large: flat inside the
+            bounds, steep outside).
+        progress: show a progress bar.
+    """
+
+    max_iter: int = 100
+    lr: float = 1.0
+    noise_floor: float = 1e-4
+    max_snr: float = 1000.0
+    max_lengthscale_ratio: float = 100.0
+    penalty_power: int = 30
+    progress: bool = False
+
+
+@dataclass
+class ModelCache:
+    """The trained GP in PILCO's notation (no gradients flow through it).
+
+    Attributes:
+        X: `n x D~` training inputs.
+        beta: `E x n`, ``Kn_a^-1 y_a``.
+        iK: `E x n x n`, ``Kn_a^-1``.
+        inv_lengthscale_sq: `E x D~`, the diagonal of ``Lambda_a^-1`` (zero for the
+            inputs a target does not see).
+        signal_var: `E`, ``alpha_a^2``.
+        noise_var: `E`, ``sigma_a^2``.
+    """
+
+    X: Tensor
+    beta: Tensor
+    iK: Tensor
+    inv_lengthscale_sq: Tensor
+    signal_var: Tensor
+    noise_var: Tensor
+
+
+def _check_data(train_inputs: Tensor, train_targets: Tensor) -> None:
+    for name, t in (("train_inputs", train_inputs), ("train_targets", train_targets)):
+        if not isinstance(t, Tensor):
+            raise TypeError(f"{name} must be a torch.Tensor, got {type(t).__name__}")
+        if t.dim() != 2:
+            raise ValueError(f"{name} must be a 2-D tensor, got shape {tuple(t.shape)}")
+        if not t.dtype.is_floating_point:
+            raise TypeError(f"{name} must be floating point, got {t.dtype}")
+        if not torch.isfinite(t).all():
+            bad = (~torch.isfinite(t)).any(-1).nonzero().flatten()[:5].tolist()
+            raise ValueError(f"{name} contains NaN or inf (rows {bad}...)")
+    if train_inputs.dtype != train_targets.dtype:
+        raise TypeError(
+            f"train_inputs ({train_inputs.dtype}) and train_targets ({train_targets.dtype}) "
+            "must have the same dtype"
+        )
+    if train_inputs.shape[0] != train_targets.shape[0]:
+        raise ValueError(
+            f"train_inputs has {train_inputs.shape[0]} rows but train_targets has "
+            f"{train_targets.shape[0]}"
+        )
+    if train_inputs.shape[0] < 2:
+        raise ValueError(f"need at least two training points, got {train_inputs.shape[0]}")
+
+
+class GPDynamicsModel(nn.Module):
+    """A GP dynamics model ``Delta = f(x~)`` with ``E`` independent ARD-SE GPs.
+
+    Args:
+        train_inputs: `n x D~` control-augmented states ``[x; u]``.
+        train_targets: `n x E` targets (state differences).
+        features: optional per-target input subsets: a sequence of ``E`` index lists
+            (or an `E x D~` boolean mask). Target ``a``'s GP then sees only its
+            features; the moment matching still runs over the full input.
+
+    Example:
+        >>> model = tp.GPDynamicsModel(X, Y)  # doctest: +SKIP
+        >>> model.fit()                        # doctest: +SKIP
+        >>> mean, var = model.posterior(X[:5])  # doctest: +SKIP
+    """
+
+    def __init__(
+        self,
+        train_inputs: Tensor,
+        train_targets: Tensor,
+        features: Sequence[Sequence[int]] | Tensor | None = None,
+    ) -> None:
+        super().__init__()
+        _check_data(train_inputs, train_targets)
+        n, D = train_inputs.shape
+        E = train_targets.shape[1]
+        self.input_dim = D
+        self.output_dim = E
+        mask = self._feature_mask(features, E, D, train_inputs.device)
+        self.register_buffer("feature_mask", mask)
+        self.register_buffer("train_inputs", train_inputs)
+        self.register_buffer("train_targets", train_targets)
+        likelihood = gpytorch.likelihoods.GaussianLikelihood(
+            batch_shape=torch.Size([E]), noise_constraint=gpytorch.constraints.GreaterThan(1e-12)
+        )
+        self.gp = BatchExactGP(self._masked(train_inputs), train_targets.mT.contiguous(), likelihood)
+        self.gp.to(dtype=train_inputs.dtype, device=train_inputs.device)
+        self._cache: ModelCache | None = None
+        self._cache_key: tuple[int, ...] | None = None
+        self.initialize_hyperparameters()
+
+    # -- construction helpers ----------------------------------------------------------
+    @staticmethod
+    def _feature_mask(features, E: int, D: int, device) -> Tensor:
+        if features is None:
+            return torch.ones(E, D, dtype=torch.bool, device=device)
+        if isinstance(features, Tensor) and features.dtype == torch.bool:
+            if features.shape != (E, D):
+                raise ValueError(f"feature mask must be `{E} x {D}`, got {tuple(features.shape)}")
+            return features.to(device)
+        if len(features) != E:
+            raise ValueError(f"features must list one index set per target ({E}), got {len(features)}")
+        mask = torch.zeros(E, D, dtype=torch.bool, device=device)
+        for a, idx in enumerate(features):
+            idx_t = torch.as_tensor(list(idx), dtype=torch.long)
+            if idx_t.numel() == 0:
+                raise ValueError(f"target {a} has no input features")
+            if idx_t.min() < 0 or idx_t.max() >= D:
+                raise ValueError(f"feature indices of target {a} must lie in [0, {D}), got {idx_t.tolist()}")
+            mask[a, idx_t] = True
+        return mask
+
+    def _masked(self, x: Tensor) -> Tensor:
+        """`E x m x D~`: inputs with the features a target does not see set to zero.
+
+        The kernel is stationary, so a constant column has no effect on it.
+        """
+        return x.unsqueeze(0) * self.feature_mask.unsqueeze(1).to(x.dtype)
+
+    # -- hyper-parameters -----------------------------------------------------------------
+    @property
+    def lengthscale(self) -> Tensor:
+        """`E x D~` ARD length-scales ``l_a``."""
+        return self.gp.covar_module.base_kernel.lengthscale.squeeze(-2)
+
+    @property
+    def signal_var(self) -> Tensor:
+        """`E` signal variances ``alpha_a^2``."""
+        return self.gp.covar_module.outputscale
+
+    @property
+    def noise_var(self) -> Tensor:
+        """`E` noise variances ``sigma_a^2``."""
+        return self.gp.likelihood.noise.squeeze(-1)
+
+    @property
+    def dtype(self) -> torch.dtype:
+        return self.train_inputs.dtype
+
+    @property
+    def device(self) -> torch.device:
+        return self.train_inputs.device
+
+    @property
+    def num_data(self) -> int:
+        return self.train_inputs.shape[0]
+
+    def initialize_hyperparameters(self) -> None:
+        """PILCO's initialisation: ``l = std(X)``, ``alpha = std(y)``, ``sigma = std(y) / 10``."""
+        X, Y = self.train_inputs, self.train_targets
+        std_x = X.std(0).clamp_min(1e-6).expand(self.output_dim, -1)
+        std_y = Y.std(0).clamp_min(1e-6)
+        with torch.no_grad():
+            self.gp.covar_module.base_kernel.lengthscale = std_x.unsqueeze(-2)
+            self.gp.covar_module.outputscale = std_y**2
+            self.gp.likelihood.noise = ((std_y / 10) ** 2).unsqueeze(-1)
+        self._cache = None
+
+    def set_train_data(self, train_inputs: Tensor, train_targets: Tensor) -> None:
+        """Replace the training data (hyper-parameters are kept)."""
+        _check_data(train_inputs, train_targets)
+        if train_inputs.shape[1] != self.input_dim or train_targets.shape[1] != self.output_dim:
+            raise ValueError(
+                f"new data must be `n x {self.input_dim}` and `n x {self.output_dim}`, got "
+                f"{tuple(train_inputs.shape)} and {tuple(train_targets.shape)}"
+            )
+        self.train_inputs = train_inputs
+        self.train_targets = train_targets
+        self.gp.set_train_data(self._masked(train_inputs), train_targets.mT.contiguous(), strict=False)
+        self._cache = None
+
+    # -- evidence maximisation -----------------------------------------------------------
+    def _penalty(self, cfg: FitConfig) -> Tensor:
+        """PILCO's soft penalty on length-scales and signal-to-noise ratio."""
+        p = cfg.penalty_power
+        std_x = self.train_inputs.std(0).clamp_min(1e-6)
+        log_ratio = (self.lengthscale.log() - std_x.log()) * self.feature_mask
+        pen = ((log_ratio / math.log(cfg.max_lengthscale_ratio)) ** p).sum()
+        log_snr = 0.5 * (self.signal_var.log() - self.noise_var.log())
+        pen = pen + ((log_snr / math.log(cfg.max_snr)) ** p).sum()
+        return pen
+
+    def fit(self, config: FitConfig | None = None, **kwargs) -> list[float]:
+        """Maximise the log marginal likelihood (plus PILCO's soft penalty).
+
+        Args:
+            config: a :class:`FitConfig`; keyword arguments override its fields.
+
+        Returns:
+            The objective (negative penalised log evidence per data point and target)
+            after each L-BFGS step.
+        """
+        cfg = config or FitConfig()
+        for k, v in kwargs.items():
+            if not hasattr(cfg, k):
+                raise TypeError(f"unknown fit option {k!r}")
+            setattr(cfg, k, v)
+        std_y = self.train_targets.std(0).clamp_min(1e-12)
+        floor = (cfg.noise_floor * std_y) ** 2
+        # the noise floor, per target, as a GPyTorch constraint (re-registered: the
+        # constraint's bound is a buffer, so it follows device and dtype)
+        lik = self.gp.likelihood
+        noise_now = lik.noise.detach().clamp_min(floor.unsqueeze(-1) * 1.01)
+        lik.noise_covar.register_constraint(
+            "raw_noise", gpytorch.constraints.GreaterThan(floor.min().item())
+        )
+        lik.noise = noise_now
+        self.gp.train()
+        lik.train()
+        mll = gpytorch.mlls.ExactMarginalLogLikelihood(lik, self.gp)
+        params = [p for p in self.gp.parameters() if p.requires_grad]
+        opt = torch.optim.LBFGS(params, lr=cfg.lr, max_iter=20, line_search_fn="strong_wolfe")
+        history: list[float] = []
+        X_masked = self._masked(self.train_inputs)
+        Y = self.train_targets.mT
+
+        def closure() -> Tensor:
+            opt.zero_grad()
+            with _exact_settings():
+                out = self.gp(X_masked)
+                loss = -mll(out, Y).sum() / self.output_dim + self._penalty(cfg)
+            loss.backward()
+            return loss
+
+        steps = max(1, cfg.max_iter // 20)
+        it = range(steps)
+        if cfg.progress:
+            from tqdm.auto import tqdm
+
+            it = tqdm(it, desc="GP fit", leave=False)
+        last_good = {k: v.detach().clone() for k, v in self.gp.state_dict().items()}
+        for _ in it:
+            try:
+                loss = opt.step(closure)
+            except (RuntimeError, ValueError, gpytorch.utils.errors.NotPSDError) as err:
+                # a failed factorisation keeps the last good hyper-parameters
+                self.gp.load_state_dict(last_good)
+                history.append(float("nan"))
+                _warn(f"GP fit stopped early: {err}")
+                break
+            if not torch.isfinite(loss):
+                self.gp.load_state_dict(last_good)
+                break
+            last_good = {k: v.detach().clone() for k, v in self.gp.state_dict().items()}
+            history.append(float(loss.detach()))
+            if len(history) > 1 and abs(history[-2] - history[-1]) < 1e-9 * max(1.0, abs(history[-1])):
+                break
+        self.gp.eval()
+        lik.eval()
+        self._cache = None
+        return history
+
+    # -- the trained GP in PILCO's notation -------------------------------------------------
+    def _key(self) -> tuple[int, ...]:
+        return tuple(p._version for p in self.gp.parameters()) + (
+            self.train_inputs._version,
+            id(self.train_inputs),
+            self.train_targets._version,
+            id(self.train_targets),
+        )
+
+    @property
+    def cache(self) -> ModelCache:
+        """The trained GP's ``beta``, ``iK``, ``Lambda^-1``, ``alpha^2``, recomputed on change."""
+        key = self._key()
+        if self._cache is None or self._cache_key != key:
+            self._cache = self._compute_cache()
+            self._cache_key = key
+        return self._cache
+
+    @torch.no_grad()
+    def _compute_cache(self) -> ModelCache:
+        X, Y = self.train_inputs, self.train_targets
+        iL = self.lengthscale.detach().pow(-2) * self.feature_mask.to(X.dtype)
+        alpha2 = self.signal_var.detach()
+        sigma2 = self.noise_var.detach()
+        K = alpha2[:, None, None] * torch.exp(-0.5 * _sq_dist(X, X, iL))
+        n = X.shape[0]
+        Kn = K + sigma2[:, None, None] * torch.eye(n, dtype=X.dtype, device=X.device)
+        L, info = torch.linalg.cholesky_ex(Kn)
+        if (info > 0).any():
+            bad = (info > 0).nonzero().flatten().tolist()
+            raise ValueError(
+                f"K + sigma^2 I is not positive definite for targets {bad}: raise the noise floor "
+                "(FitConfig.noise_floor) or remove duplicate inputs"
+            )
+        beta = torch.cholesky_solve(Y.mT.unsqueeze(-1), L).squeeze(-1)
+        iK = torch.cholesky_inverse(L)
+        return ModelCache(X, beta, 0.5 * (iK + iK.mT), iL, alpha2, sigma2)
+
+    def posterior(self, inputs: Tensor) -> tuple[Tensor, Tensor]:
+        """Latent predictive mean and variance at deterministic inputs.
+
+        Args:
+            inputs: `m x D~` test inputs.
+
+        Returns:
+            ``(mean, var)``, each `m x E`, in the units of the targets. Add
+            :attr:`noise_var` to ``var`` for the noisy observations' variance.
+        """
+        if inputs.dim() != 2 or inputs.shape[-1] != self.input_dim:
+            raise ValueError(f"inputs must be `m x {self.input_dim}`, got {tuple(inputs.shape)}")
+        if inputs.dtype != self.dtype:
+            raise TypeError(f"inputs dtype {inputs.dtype} does not match the model's {self.dtype}")
+        c = self.cache
+        k = c.signal_var[:, None, None] * torch.exp(-0.5 * _sq_dist(inputs, c.X, c.inv_lengthscale_sq))
+        mean = (k * c.beta[:, None, :]).sum(-1)  # E x m
+        var = c.signal_var[:, None] - ((k @ c.iK) * k).sum(-1)
+        return mean.mT, var.mT.clamp_min(0)
+
+    def extra_repr(self) -> str:
+        return f"input_dim={self.input_dim}, output_dim={self.output_dim}, num_data={self.num_data}"
+
+    def __str__(self) -> str:
+        lines = [repr(self.gp), "hyper-parameters (per target):"]
+        for a in range(self.output_dim):
+            ls = ", ".join(f"{v:.3g}" for v in self.lengthscale[a].tolist())
+            lines.append(
+                f"  [{a}] signal var {self.signal_var[a].item():.4g}, noise var "
+                f"{self.noise_var[a].item():.4g}, lengthscales [{ls}]"
+            )
+        return "\n".join(lines)
+
+
+def _sq_dist(x1: Tensor, x2: Tensor, iL: Tensor) -> Tensor:
+    """`E x m x n` squared distances ``(x1_i - x2_j)^T diag(iL_a) (x1_i - x2_j)``.
+
+    Args:
+        x1: `m x D`.
+        x2: `n x D`.
+        iL: `E x D` inverse squared length-scales.
+    """
+    a = x1.unsqueeze(0) * iL.sqrt().unsqueeze(1)
+    b = x2.unsqueeze(0) * iL.sqrt().unsqueeze(1)
+    d = (a * a).sum(-1, keepdim=True) + (b * b).sum(-1).unsqueeze(-2) - 2 * a @ b.mT
+    return d.clamp_min(0)
+
+
+def _exact_settings():
+    """GPyTorch settings for exact float64 Cholesky solves throughout."""
+    from contextlib import ExitStack
+
+    stack = ExitStack()
+    stack.enter_context(gpytorch.settings.max_cholesky_size(1_000_000))
+    stack.enter_context(gpytorch.settings.fast_computations(False, False, False))
+    stack.enter_context(gpytorch.settings.cholesky_jitter(float_value=1e-6, double_value=1e-10))
+    return stack
+
+
+def _warn(msg: str) -> None:
+    import warnings
+
+    warnings.warn(msg, RuntimeWarning, stacklevel=3)
