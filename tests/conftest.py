@@ -12,6 +12,9 @@ import torch
 os.environ.setdefault("MPLBACKEND", "Agg")
 os.environ.setdefault("TORCHPILCO_SMOKE_TEST", "1")
 
+# float64 already at collection time, for tensors built in parametrize lists
+torch.set_default_dtype(torch.float64)
+
 
 @pytest.fixture(autouse=True)
 def _float64_and_seed():

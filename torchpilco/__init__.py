@@ -1,7 +1,25 @@
 """torchpilco: data-efficient model-based policy search (PILCO) in PyTorch and GPyTorch."""
 
 from torchpilco.distributions import Gaussian, Particles, Prediction
+from torchpilco.models import FitConfig, GPDynamicsModel
+from torchpilco.propagation import (
+    Linearization,
+    MomentMatching,
+    ParticleSampling,
+    Propagator,
+)
 
 __version__ = "0.1.0"
 
-__all__ = ["Gaussian", "Particles", "Prediction", "__version__"]
+__all__ = [
+    "FitConfig",
+    "GPDynamicsModel",
+    "Gaussian",
+    "Linearization",
+    "MomentMatching",
+    "ParticleSampling",
+    "Particles",
+    "Prediction",
+    "Propagator",
+    "__version__",
+]

@@ -68,7 +68,9 @@ class Gaussian:
             if not isinstance(mean, Tensor) or not isinstance(cov, Tensor):
                 raise TypeError("mean and cov must be torch.Tensors")
             if mean.dim() < 1:
-                raise ValueError(f"mean must be `... x d`, got a scalar of shape {tuple(mean.shape)}")
+                raise ValueError(
+                    f"mean must be `... x d`, got a scalar of shape {tuple(mean.shape)}"
+                )
             d = mean.shape[-1]
             if cov.shape[-2:] != (d, d) or cov.shape[:-2] != mean.shape[:-1]:
                 raise ValueError(
@@ -80,7 +82,9 @@ class Gaussian:
             if not mean.dtype.is_floating_point:
                 raise TypeError(f"mean must be floating point, got {mean.dtype}")
             if mean.device != cov.device:
-                raise ValueError(f"mean and cov are on different devices: {mean.device}, {cov.device}")
+                raise ValueError(
+                    f"mean and cov are on different devices: {mean.device}, {cov.device}"
+                )
             if not torch.isfinite(mean).all():
                 raise ValueError("mean contains NaN or inf")
             check_covariance(cov, "cov")

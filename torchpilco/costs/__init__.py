@@ -1,0 +1,13 @@
+"""Immediate costs with exact moments under Gaussian states."""
+
+from torchpilco.costs.base import Cost, ExpectedCost
+from torchpilco.costs.saturating import AugmentedCost, QuadraticCost, SaturatingCost, SumCost
+
+__all__ = [
+    "Cost",
+    "ExpectedCost",
+    "AugmentedCost",
+    "QuadraticCost",
+    "SaturatingCost",
+    "SumCost",
+]

@@ -1,0 +1,23 @@
+"""Features of the state: moment-matched angle augmentation and feature maps."""
+
+from torchpilco.features.angles import (
+    AngleFeatures,
+    ChainFeatures,
+    FeatureMap,
+    LinearFeatures,
+    augment_angles,
+    augment_angles_points,
+    gaussian_sin,
+    sin_cos_moments,
+)
+
+__all__ = [
+    "AngleFeatures",
+    "ChainFeatures",
+    "FeatureMap",
+    "LinearFeatures",
+    "augment_angles",
+    "augment_angles_points",
+    "gaussian_sin",
+    "sin_cos_moments",
+]

@@ -157,10 +157,12 @@ class GPDynamicsModel(nn.Module):
         likelihood = gpytorch.likelihoods.GaussianLikelihood(
             batch_shape=torch.Size([E]), noise_constraint=gpytorch.constraints.GreaterThan(1e-12)
         )
-        self.gp = BatchExactGP(self._masked(train_inputs), train_targets.mT.contiguous(), likelihood)
+        self.gp = BatchExactGP(
+            self._masked(train_inputs), train_targets.mT.contiguous(), likelihood
+        )
         self.gp.to(dtype=train_inputs.dtype, device=train_inputs.device)
         self._cache: ModelCache | None = None
-        self._cache_key: tuple[int, ...] | None = None
+        self._cache_key: Tensor | None = None
         self.initialize_hyperparameters()
 
     # -- construction helpers ----------------------------------------------------------
@@ -173,14 +175,18 @@ class GPDynamicsModel(nn.Module):
                 raise ValueError(f"feature mask must be `{E} x {D}`, got {tuple(features.shape)}")
             return features.to(device)
         if len(features) != E:
-            raise ValueError(f"features must list one index set per target ({E}), got {len(features)}")
+            raise ValueError(
+                f"features must list one index set per target ({E}), got {len(features)}"
+            )
         mask = torch.zeros(E, D, dtype=torch.bool, device=device)
         for a, idx in enumerate(features):
             idx_t = torch.as_tensor(list(idx), dtype=torch.long)
             if idx_t.numel() == 0:
                 raise ValueError(f"target {a} has no input features")
             if idx_t.min() < 0 or idx_t.max() >= D:
-                raise ValueError(f"feature indices of target {a} must lie in [0, {D}), got {idx_t.tolist()}")
+                raise ValueError(
+                    f"feature indices of target {a} must lie in [0, {D}), got {idx_t.tolist()}"
+                )
             mask[a, idx_t] = True
         return mask
 
@@ -240,7 +246,9 @@ class GPDynamicsModel(nn.Module):
             )
         self.train_inputs = train_inputs
         self.train_targets = train_targets
-        self.gp.set_train_data(self._masked(train_inputs), train_targets.mT.contiguous(), strict=False)
+        self.gp.set_train_data(
+            self._masked(train_inputs), train_targets.mT.contiguous(), strict=False
+        )
         self._cache = None
 
     # -- evidence maximisation -----------------------------------------------------------
@@ -317,7 +325,9 @@ class GPDynamicsModel(nn.Module):
                 break
             last_good = {k: v.detach().clone() for k, v in self.gp.state_dict().items()}
             history.append(float(loss.detach()))
-            if len(history) > 1 and abs(history[-2] - history[-1]) < 1e-9 * max(1.0, abs(history[-1])):
+            if len(history) > 1 and abs(history[-2] - history[-1]) < 1e-9 * max(
+                1.0, abs(history[-1])
+            ):
                 break
         self.gp.eval()
         lik.eval()
@@ -325,21 +335,27 @@ class GPDynamicsModel(nn.Module):
         return history
 
     # -- the trained GP in PILCO's notation -------------------------------------------------
-    def _key(self) -> tuple[int, ...]:
-        return tuple(p._version for p in self.gp.parameters()) + (
-            self.train_inputs._version,
-            id(self.train_inputs),
-            self.train_targets._version,
-            id(self.train_targets),
+    def _key(self) -> Tensor:
+        """The hyper-parameters' current values (and the data's versions), to detect change.
+
+        Values rather than version counters: assignments through ``.data`` or
+        GPyTorch's ``initialize`` do not bump a parameter's version.
+        """
+        params = [p.detach().flatten() for p in self.gp.parameters()]
+        versions = torch.tensor(
+            [self.train_inputs._version, self.train_targets._version],
+            dtype=self.dtype,
+            device=self.device,
         )
+        return torch.cat(params + [versions])
 
     @property
     def cache(self) -> ModelCache:
         """The trained GP's ``beta``, ``iK``, ``Lambda^-1``, ``alpha^2``, recomputed on change."""
         key = self._key()
-        if self._cache is None or self._cache_key != key:
+        if self._cache is None or self._cache_key is None or not torch.equal(self._cache_key, key):
             self._cache = self._compute_cache()
-            self._cache_key = key
+            self._cache_key = key.clone()
         return self._cache
 
     @torch.no_grad()
@@ -377,7 +393,9 @@ class GPDynamicsModel(nn.Module):
         if inputs.dtype != self.dtype:
             raise TypeError(f"inputs dtype {inputs.dtype} does not match the model's {self.dtype}")
         c = self.cache
-        k = c.signal_var[:, None, None] * torch.exp(-0.5 * _sq_dist(inputs, c.X, c.inv_lengthscale_sq))
+        k = c.signal_var[:, None, None] * torch.exp(
+            -0.5 * _sq_dist(inputs, c.X, c.inv_lengthscale_sq)
+        )
         mean = (k * c.beta[:, None, :]).sum(-1)  # E x m
         var = c.signal_var[:, None] - ((k @ c.iK) * k).sum(-1)
         return mean.mT, var.mT.clamp_min(0)

@@ -15,6 +15,7 @@ one-line change in user code.
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
+from collections.abc import Sequence
 from typing import TYPE_CHECKING, Protocol, runtime_checkable
 
 import torch
@@ -25,7 +26,7 @@ from torchpilco.distributions import Gaussian, Prediction
 if TYPE_CHECKING:
     from torchpilco.models.gp_dynamics import GPDynamicsModel
 
-__all__ = ["Propagator", "PolicyLike"]
+__all__ = ["Augmentation", "Propagator", "PolicyLike"]
 
 
 @runtime_checkable
@@ -40,6 +41,39 @@ class PolicyLike(Protocol):
     def __call__(self, x: Tensor) -> Tensor: ...
 
     def predict(self, x: Gaussian) -> Prediction: ...
+
+
+@runtime_checkable
+class Augmentation(Protocol):
+    """A state feature map ``z = [x; phi(x)]``, exact for Gaussians and on points.
+
+    ``augment(Gaussian over x)`` returns the joint Gaussian of ``[x; phi(x)]``;
+    ``augment.points(x)`` maps `... x D` points to `... x P`.
+    """
+
+    def __call__(self, x: Gaussian) -> Gaussian: ...
+
+    def points(self, x: Tensor) -> Tensor: ...
+
+
+def _policy_prediction(
+    policy: PolicyLike, z: Gaussian, policy_dims: Sequence[int] | None
+) -> Prediction:
+    """The action's Prediction with ``cross_cov = cov[z, u]`` over all of ``z``.
+
+    When the policy sees only ``z_p = z[policy_dims]``, ``cov[z, u] = cov[z, z_p]
+    cov[z_p]^-1 cov[z_p, u]``, exact for a Gaussian ``z`` (PILCO's chaining).
+    """
+    if policy_dims is None:
+        return policy.predict(z)
+    zp = z.marginal(policy_dims)
+    u = policy.predict(zp)
+    idx = torch.as_tensor(list(policy_dims), dtype=torch.long, device=z.device)
+    S_zp = z.cov[..., :, idx]
+    eye = torch.eye(zp.dim, dtype=z.dtype, device=z.device)
+    jitter = 1e-12 * zp.cov.diagonal(dim1=-2, dim2=-1).amax(-1).clamp_min(1e-300)
+    sol = torch.linalg.solve(zp.cov + jitter[..., None, None] * eye, u.cross_cov)
+    return Prediction(u.mean, u.cov, S_zp @ sol)
 
 
 class Propagator(ABC):
@@ -79,27 +113,45 @@ class Propagator(ABC):
         if x.dtype != model.dtype:
             raise TypeError(f"Gaussian dtype {x.dtype} does not match the model's {model.dtype}")
 
-    def step(self, model: GPDynamicsModel, policy: PolicyLike, x: Gaussian) -> Gaussian:
+    def step(
+        self,
+        model: GPDynamicsModel,
+        policy: PolicyLike,
+        x: Gaussian,
+        augment: Augmentation | None = None,
+        policy_dims: Sequence[int] | None = None,
+    ) -> Gaussian:
         """One time step ``p(x_t) -> p(x_{t+1})`` under ``policy`` (math.md Sec. 3).
 
         Args:
-            model: the dynamics model, inputs `D + F`, outputs `E = D`.
-            policy: maps the state Gaussian (`D`) to the action's Prediction (`F`).
+            model: the dynamics model with inputs ``[z; u]`` (`P + F`) and outputs
+                ``Delta`` (`D`), where ``z = [x; phi(x)]`` is the augmented state
+                (``z = x``, ``P = D`` without ``augment``). The model's feature mask
+                chooses which of ``z`` each target's GP sees.
+            policy: maps a Gaussian over ``z[policy_dims]`` to the action's Prediction (`F`).
             x: state Gaussian, mean `D`, cov `D x D`.
+            augment: optional map of the state Gaussian to the joint Gaussian of
+                ``[x; phi(x)]`` (e.g. :class:`~torchpilco.features.AngleFeatures`).
+            policy_dims: the entries of ``z`` the policy sees (default: all).
 
         Returns:
             The next state's Gaussian, mean `D`, cov `D x D`.
         """
         D = x.dim
-        # 1. the action's moments and cov[x, u]
-        u = policy.predict(x)
-        # 2. the joint Gaussian of [x; u]
-        xu = x.joint(u)
-        # 3. moments of Delta and cov[[x; u], Delta]
-        delta = self.predict(model, xu)
+        # 1. the augmented state z = [x; phi(x)]
+        z = augment(x) if augment is not None else x
+        # 2. the action's moments and cov[z, u]
+        u = _policy_prediction(policy, z, policy_dims)
+        # 3. the joint Gaussian of [z; u], the model's input
+        zu = z.joint(u)
+        # 4. moments of Delta and cov[[z; u], Delta]
+        delta = self.predict(model, zu)
         return self._next_state(model, x, delta, D)
 
-    def _next_state(self, model: GPDynamicsModel, x: Gaussian, delta: Prediction, D: int) -> Gaussian:
+    def _next_state(
+        self, model: GPDynamicsModel, x: Gaussian, delta: Prediction, D: int
+    ) -> Gaussian:
+        """``mu + mu_D``, ``S + S_D + C + C^T`` with ``C = cov[x, Delta]`` (the first `D` rows)."""
         C = delta.cross_cov[..., :D, :]
         S_delta = delta.cov
         if self.observation_noise:
@@ -109,17 +161,24 @@ class Propagator(ABC):
         return Gaussian(mean, 0.5 * (cov + cov.mT), validate=False)
 
     def rollout(
-        self, model: GPDynamicsModel, policy: PolicyLike, x0: Gaussian, horizon: int
+        self,
+        model: GPDynamicsModel,
+        policy: PolicyLike,
+        x0: Gaussian,
+        horizon: int,
+        augment: Augmentation | None = None,
+        policy_dims: Sequence[int] | None = None,
     ) -> list[Gaussian]:
         """The state distributions ``[p(x_0), ..., p(x_T)]`` with ``T = horizon``.
 
-        Differentiable with respect to the policy's parameters (and ``x0``).
+        Differentiable with respect to the policy's parameters (and ``x0``). The
+        arguments are those of :meth:`step`.
         """
         if horizon < 0:
             raise ValueError(f"horizon must be non-negative, got {horizon}")
         states = [x0]
         for _ in range(horizon):
-            states.append(self.step(model, policy, states[-1]))
+            states.append(self.step(model, policy, states[-1], augment, policy_dims))
         return states
 
     def __repr__(self) -> str:

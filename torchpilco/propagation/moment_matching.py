@@ -285,9 +285,7 @@ class MomentMatching(Propagator):
         # 1. mean and input-output covariance: `E x n x D~` work, plain autograd
         mu, cross, _ = mean_moments(x.mean, S, c.X, c.beta, c.inv_lengthscale_sq, c.signal_var)
         # 2. E2_ab = beta_a^T Q_ab beta_b and tr(iK_a Q_aa): the custom Function
-        E2, tr = PairMoments.apply(
-            x.mean, S, c.X, c.beta, c.inv_lengthscale_sq, c.signal_var, c.iK
-        )
+        E2, tr = PairMoments.apply(x.mean, S, c.X, c.beta, c.inv_lengthscale_sq, c.signal_var, c.iK)
         # 3. Sigma_ab = E2_ab - mu_a mu_b + delta_ab (alpha_a^2 - tr(iK_a Q_aa))
         cov = E2 - mu.unsqueeze(-1) * mu.unsqueeze(-2) + torch.diag_embed(c.signal_var - tr)
         return Prediction(mu, 0.5 * (cov + cov.mT), cross)

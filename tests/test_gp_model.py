@@ -1,0 +1,209 @@
+"""GP dynamics model: fitting, posterior, caches, and clear errors on bad input."""
+
+from __future__ import annotations
+
+import gpytorch
+import pytest
+import torch
+
+import torchpilco as tp
+from torchpilco.testing import make_toy_model
+
+
+def _data(n=30, D=4, E=2, noise=0.05, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    X = torch.randn(n, D, generator=g)
+    Y = torch.stack([torch.sin(X[:, 0]) * X[:, 1], torch.cos(X[:, 2]) + 0.3 * X[:, 3]], -1)[:, :E]
+    return X, Y + noise * torch.randn(n, E, generator=g)
+
+
+def test_fit_improves_evidence_and_recovers_noise():
+    X, Y = _data(n=60, noise=0.1)
+    model = tp.GPDynamicsModel(X, Y)
+    history = model.fit()
+    assert history[-1] < history[0]
+    # the noise std is recovered to within a factor ~2
+    assert ((model.noise_var.sqrt() / 0.1).log().abs() < 0.7).all()
+    # length-scale of the irrelevant... all dims are relevant for target 0 except 2, 3
+    assert model.lengthscale[0, 2] > model.lengthscale[0, 0]
+
+
+def test_posterior_matches_gpytorch_prediction():
+    X, Y = _data()
+    model = tp.GPDynamicsModel(X, Y)
+    model.fit(max_iter=40)
+    Xs = torch.randn(7, 4)
+    mean, var = model.posterior(Xs)
+    model.gp.eval()
+    with (
+        torch.no_grad(),
+        gpytorch.settings.fast_pred_var(False),
+        gpytorch.settings.max_cholesky_size(10_000),
+    ):
+        out = model.gp(Xs.unsqueeze(0).expand(2, -1, -1))
+    torch.testing.assert_close(mean, out.mean.mT, rtol=1e-6, atol=1e-8)
+    torch.testing.assert_close(var, out.variance.mT, rtol=1e-5, atol=1e-8)
+    assert mean.shape == (7, 2) and var.shape == (7, 2)
+
+
+def test_cache_follows_hyperparameter_changes():
+    X, Y = _data()
+    model = tp.GPDynamicsModel(X, Y)
+    before = model.cache.beta.clone()
+    with torch.no_grad():
+        model.gp.likelihood.noise = model.gp.likelihood.noise * 4
+    after = model.cache.beta
+    assert not torch.allclose(before, after)
+    X2, Y2 = _data(n=35, seed=1)
+    model.set_train_data(X2, Y2)
+    assert model.cache.beta.shape == (2, 35)
+
+
+def test_pilco_initialisation():
+    X, Y = _data()
+    model = tp.GPDynamicsModel(X, Y)
+    torch.testing.assert_close(model.lengthscale, X.std(0).expand(2, -1))
+    torch.testing.assert_close(model.signal_var, Y.std(0) ** 2)
+    torch.testing.assert_close(model.noise_var, (Y.std(0) / 10) ** 2)
+
+
+def test_model_prints_hyperparameters():
+    model = make_toy_model(n=20, input_dim=3, output_dim=2, fit=False)
+    text = str(model)
+    assert "signal var" in text and "lengthscales" in text
+    assert isinstance(model.gp, gpytorch.models.ExactGP)
+    assert model.gp.covar_module.batch_shape == torch.Size([2])
+
+
+def test_nearly_noise_free_data_fit_without_cholesky_crash():
+    g = torch.Generator().manual_seed(0)
+    X = torch.rand(80, 2, generator=g) * 4
+    Y = torch.stack([torch.sin(X[:, 0]) + X[:, 1] ** 2], -1)  # no noise at all
+    model = tp.GPDynamicsModel(X, Y)
+    model.fit()
+    mean, var = model.posterior(X[:5])
+    torch.testing.assert_close(mean, Y[:5], atol=2e-2, rtol=0)  # targets span ~16
+    assert (model.noise_var > 0).all()
+    # signal-to-noise ratio held by the soft penalty
+    snr = (model.signal_var / model.noise_var).sqrt()
+    assert (snr < 5_000).all()
+
+
+def test_duplicate_inputs_are_fine():
+    X, Y = _data(n=20)
+    X = torch.cat([X, X])
+    Y = torch.cat([Y, Y])
+    model = tp.GPDynamicsModel(X, Y)
+    model.fit(max_iter=20)
+    assert torch.isfinite(model.cache.beta).all()
+
+
+@pytest.mark.parametrize(
+    ("make", "error", "match"),
+    [
+        (lambda X, Y: (X[:, :, None], Y), ValueError, "2-D"),
+        (lambda X, Y: (X, Y[:-1]), ValueError, "rows"),
+        (lambda X, Y: (X.float(), Y), TypeError, "dtype"),
+        (lambda X, Y: (X.long(), Y), TypeError, "floating point"),
+        (
+            lambda X, Y: (
+                X.index_put((torch.tensor([3]), torch.tensor([1])), torch.tensor(float("nan"))),
+                Y,
+            ),
+            ValueError,
+            "NaN",
+        ),
+        (
+            lambda X, Y: (
+                X,
+                Y.index_put((torch.tensor([2]), torch.tensor([0])), torch.tensor(float("inf"))),
+            ),
+            ValueError,
+            "NaN or inf",
+        ),
+        (lambda X, Y: (X[:1], Y[:1]), ValueError, "at least two"),
+        (lambda X, Y: (X.numpy(), Y), TypeError, "torch.Tensor"),
+    ],
+    ids=[
+        "shape",
+        "rows",
+        "dtype-mismatch",
+        "integer",
+        "nan-input",
+        "inf-target",
+        "one-point",
+        "numpy",
+    ],
+)
+def test_bad_training_data_errors(make, error, match):
+    X, Y = _data()
+    with pytest.raises(error, match=match):
+        tp.GPDynamicsModel(*make(X, Y))
+
+
+def test_bad_features_errors():
+    X, Y = _data()
+    with pytest.raises(ValueError, match="one index set per target"):
+        tp.GPDynamicsModel(X, Y, features=[[0, 1]])
+    with pytest.raises(ValueError, match="must lie in"):
+        tp.GPDynamicsModel(X, Y, features=[[0, 7], [1]])
+
+
+def test_posterior_bad_input_errors():
+    model = make_toy_model(n=10, input_dim=3, output_dim=2, fit=False)
+    with pytest.raises(ValueError, match="must be `m x 3`"):
+        model.posterior(torch.zeros(4, 2))
+    with pytest.raises(TypeError, match="dtype"):
+        model.posterior(torch.zeros(4, 3, dtype=torch.float32))
+
+
+@pytest.mark.parametrize(
+    ("mean", "cov", "error", "match"),
+    [
+        (torch.zeros(3), torch.eye(2), ValueError, "cov must be"),
+        (torch.zeros(2), torch.tensor([[1.0, 0.5], [0.0, 1.0]]), ValueError, "not symmetric"),
+        (
+            torch.zeros(2),
+            torch.tensor([[1.0, 2.0], [2.0, 1.0]]),
+            ValueError,
+            "not positive semi-definite",
+        ),
+        (
+            torch.zeros(2),
+            torch.tensor([[1.0, float("nan")], [float("nan"), 1.0]]),
+            ValueError,
+            "NaN",
+        ),
+        (torch.tensor([0.0, float("nan")]), torch.eye(2), ValueError, "mean contains NaN"),
+        (torch.zeros(2), torch.eye(2, dtype=torch.float32), TypeError, "dtypes differ"),
+        (torch.tensor(0.0), torch.eye(1), ValueError, "scalar"),
+    ],
+    ids=["shape", "asymmetric", "indefinite", "nan-cov", "nan-mean", "dtype", "scalar"],
+)
+def test_gaussian_validation(mean, cov, error, match):
+    with pytest.raises(error, match=match):
+        tp.Gaussian(mean, cov)
+
+
+def test_gaussian_helpers():
+    cov = torch.tensor([[2.0, 0.5, 0.1], [0.5, 1.0, 0.2], [0.1, 0.2, 0.5]])
+    x = tp.Gaussian(torch.tensor([1.0, 2.0, 3.0]), cov)
+    sub = x.marginal([0, 2])
+    torch.testing.assert_close(sub.cov, cov[[0, 2]][:, [0, 2]])
+    s = x.sample(200_000, generator=torch.Generator().manual_seed(0))
+    torch.testing.assert_close(s.mean(0), x.mean, atol=0.02, rtol=0)
+    torch.testing.assert_close(torch.cov(s.T), cov, atol=0.02, rtol=0)
+    # singular covariance samples fine
+    sing = tp.Gaussian(torch.zeros(2), torch.tensor([[1.0, 1.0], [1.0, 1.0]]))
+    ss = sing.sample(10)
+    torch.testing.assert_close(ss[:, 0], ss[:, 1])
+
+
+def test_model_follows_device(device):
+    X, Y = _data()
+    model = tp.GPDynamicsModel(X.to(device), Y.to(device))
+    model.fit(max_iter=20)
+    x = tp.Gaussian(torch.zeros(4, device=device), 0.1 * torch.eye(4, device=device))
+    for prop in (tp.MomentMatching(), tp.Linearization(), tp.ParticleSampling(100)):
+        pred = prop.predict(model, x)
+        assert pred.mean.device.type == torch.device(device).type

@@ -1,0 +1,268 @@
+"""The three propagators against Monte Carlo, gradients, memory-light backward."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+import torchpilco as tp
+from torchpilco.propagation.moment_matching import PairMoments, _pair_moments_plain, se_moments
+from torchpilco.testing import (
+    PropagatorTestCase,
+    assert_moments_close,
+    correlated_covariance,
+    make_toy_model,
+    monte_carlo_moments,
+)
+
+
+class TestMomentMatching(PropagatorTestCase):
+    def create_propagator(self):
+        return tp.MomentMatching()
+
+
+class TestParticleSampling(PropagatorTestCase):
+    num_mc = 200_000
+    extra_se = 1.0  # as many particles as Monte Carlo samples
+
+    def create_propagator(self):
+        return tp.ParticleSampling(num_particles=200_000, seed=3)
+
+
+class TestLinearization(PropagatorTestCase):
+    num_mc = 100_000
+    matches_moments = False  # an approximation: checked against the exact moments below
+
+    def create_propagator(self):
+        return tp.Linearization()
+
+
+@pytest.fixture(scope="module")
+def model():
+    torch.set_default_dtype(torch.float64)
+    return make_toy_model(n=40, input_dim=5, output_dim=3, seed=1)
+
+
+def _input(D: int, rho: float = 0.9, scale: float = 0.4) -> tp.Gaussian:
+    m = 0.2 * torch.arange(D, dtype=torch.float64) - 0.3
+    return tp.Gaussian(m, correlated_covariance(D, rho, scale))
+
+
+def test_moment_matching_custom_function_equals_plain_autograd(model):
+    x = _input(5)
+    c = model.cache
+    pred = tp.MomentMatching().predict(model, x)
+    mu, cov, cross = se_moments(
+        x.mean, x.cov, c.X, c.beta, c.inv_lengthscale_sq, c.signal_var, c.iK
+    )
+    torch.testing.assert_close(pred.mean, mu, rtol=1e-12, atol=1e-12)
+    torch.testing.assert_close(pred.cov, cov, rtol=1e-10, atol=1e-12)
+    torch.testing.assert_close(pred.cross_cov, cross, rtol=1e-12, atol=1e-12)
+
+
+def test_pair_moments_gradcheck(model):
+    x = _input(5)
+    c = model.cache
+    m = x.mean.clone().requires_grad_(True)
+    S = x.cov.clone().requires_grad_(True)
+
+    def f(m_, S_):
+        return PairMoments.apply(m_, S_, c.X, c.beta, c.inv_lengthscale_sq, c.signal_var, c.iK)
+
+    assert torch.autograd.gradcheck(f, (m, S))
+
+
+def test_moment_matching_gradcheck_all_outputs(model):
+    x = _input(5)
+    m = x.mean.clone().requires_grad_(True)
+    S = x.cov.clone().requires_grad_(True)
+
+    def f(m_, S_):
+        p = tp.MomentMatching().predict(model, tp.Gaussian(m_, S_, validate=False))
+        return p.mean, p.cov, p.cross_cov
+
+    assert torch.autograd.gradcheck(f, (m, S))
+
+
+def test_analytic_backward_equals_autograd_of_plain(model):
+    x = _input(5)
+    c = model.cache
+    m = x.mean.clone().requires_grad_(True)
+    S = x.cov.clone().requires_grad_(True)
+    g = torch.Generator().manual_seed(0)
+    W = torch.randn(3, 3, generator=g)
+    w = torch.randn(3, generator=g)
+    args = (c.X, c.beta, c.inv_lengthscale_sq, c.signal_var, c.iK)
+    E2a, tra = PairMoments.apply(m, S, *args)
+    E2b, trb = _pair_moments_plain(m, 0.5 * (S + S.mT), *args)
+    ga = torch.autograd.grad((E2a * W).sum() + (tra * w).sum(), (m, S))
+    gb = torch.autograd.grad((E2b * W).sum() + (trb * w).sum(), (m, S))
+    for a, b in zip(ga, gb, strict=True):
+        torch.testing.assert_close(a, b, rtol=1e-9, atol=1e-11)
+
+
+def test_moment_matching_many_outputs_strong_correlation():
+    """A larger case: D~ = 6, E = 5, correlation 0.95, 10^6 Monte Carlo samples."""
+    model = make_toy_model(n=50, input_dim=6, output_dim=5, seed=4)
+    x = _input(6, rho=0.95, scale=0.5)
+    pred = tp.MomentMatching().predict(model, x)
+    ref = monte_carlo_moments(model, x, 1_000_000, seed=5)
+    assert_moments_close(pred, ref)
+
+
+def test_particles_converge_to_moment_matching(model):
+    x = _input(5)
+    exact = tp.MomentMatching().predict(model, x)
+    errors = []
+    for n in (1_000, 10_000, 100_000):
+        errs = []
+        for seed in range(3):
+            p = tp.ParticleSampling(num_particles=n, seed=seed).predict(model, x)
+            errs.append((p.cov - exact.cov).norm() + (p.mean - exact.mean).norm())
+        errors.append(torch.stack(errs).mean())
+    # the error shrinks roughly like 1 / sqrt(N): 10x more particles, ~3x smaller
+    assert errors[1] < 0.6 * errors[0]
+    assert errors[2] < 0.6 * errors[1]
+
+
+def test_particles_reproducible_and_differentiable(model):
+    x = _input(5)
+    m = x.mean.clone().requires_grad_(True)
+    prop = tp.ParticleSampling(num_particles=500, seed=7)
+    a = prop.predict(model, tp.Gaussian(m, x.cov))
+    b = prop.predict(model, tp.Gaussian(m, x.cov))
+    torch.testing.assert_close(a.cov, b.cov, rtol=0, atol=0)
+    (g,) = torch.autograd.grad(a.mean.sum(), m)
+    assert torch.isfinite(g).all() and g.abs().sum() > 0
+
+
+def test_linearization_variance_too_small_for_curved_function(model):
+    """Linearisation misses the curvature's contribution (paper Fig. 3)."""
+    x = _input(5, scale=0.6)
+    exact = tp.MomentMatching().predict(model, x)
+    lin = tp.Linearization().predict(model, x)
+    # the same order of magnitude, but not the same numbers
+    assert not torch.allclose(lin.cov, exact.cov, rtol=0.05)
+    # at a near-deterministic input all three agree
+    x0 = tp.Gaussian(x.mean, 1e-8 * torch.eye(5))
+    e0 = tp.MomentMatching().predict(model, x0)
+    l0 = tp.Linearization().predict(model, x0)
+    torch.testing.assert_close(e0.mean, l0.mean, rtol=1e-5, atol=1e-7)
+    torch.testing.assert_close(e0.cov, l0.cov, rtol=1e-4, atol=1e-7)
+
+
+def test_deterministic_input_gives_gp_posterior(model):
+    pts = torch.tensor([[0.1, -0.2, 0.3, 0.0, 0.5]])
+    mean, var = model.posterior(pts)
+    x = tp.Gaussian(pts[0], torch.zeros(5, 5))
+    pred = tp.MomentMatching().predict(model, x)
+    torch.testing.assert_close(pred.mean, mean[0], rtol=1e-10, atol=1e-12)
+    torch.testing.assert_close(pred.cov.diagonal(), var[0], rtol=1e-8, atol=1e-12)
+    assert pred.cross_cov.abs().max() < 1e-12
+
+
+def test_feature_subsets_match_monte_carlo():
+    """Per-target input subsets (SIS): moment matching over the full input still exact."""
+    g = torch.Generator().manual_seed(3)
+    X = torch.randn(40, 5, generator=g)
+    Y = torch.stack([torch.sin(X[:, 0]) + X[:, 1], torch.cos(X[:, 2] * X[:, 3])], -1)
+    Y = Y + 0.1 * torch.randn(40, 2, generator=g)
+    model = tp.GPDynamicsModel(X, Y, features=[[0, 1, 4], [2, 3]])
+    model.fit(max_iter=60)
+    c = model.cache
+    assert (c.inv_lengthscale_sq[0, [2, 3]] == 0).all()
+    assert (c.inv_lengthscale_sq[1, [0, 1, 4]] == 0).all()
+    x = _input(5)
+    pred = tp.MomentMatching().predict(model, x)
+    assert_moments_close(pred, monte_carlo_moments(model, x, 1_000_000))
+
+
+def test_feature_subsets_gradcheck():
+    """Zero inverse length-scales keep the analytic gradient exact.
+
+    A noisier, smaller model than above keeps ``beta`` small, so that finite
+    differences of ``beta^T Q beta`` are not swamped by rounding.
+    """
+    g = torch.Generator().manual_seed(3)
+    X = torch.randn(20, 5, generator=g)
+    Y = torch.stack([torch.sin(X[:, 0]) + X[:, 1], torch.cos(X[:, 2] * X[:, 3])], -1)
+    Y = Y + 0.3 * torch.randn(20, 2, generator=g)
+    model = tp.GPDynamicsModel(X, Y, features=[[0, 1, 4], [2, 3]])
+    model.fit(max_iter=60)
+    x = _input(5)
+    m = x.mean.clone().requires_grad_(True)
+    S = x.cov.clone().requires_grad_(True)
+
+    def f(m_, S_):
+        p = tp.MomentMatching().predict(model, tp.Gaussian(m_, S_, validate=False))
+        return p.mean, p.cov, p.cross_cov
+
+    assert torch.autograd.gradcheck(f, (m, S))
+
+
+def test_backward_keeps_no_pair_intermediates(model):
+    """Only m, S and the model's tensors are saved for backward: no `E x E x n x n` block."""
+    x = _input(5)
+    m = x.mean.clone().requires_grad_(True)
+    c = model.cache
+    out = PairMoments.apply(m, x.cov, c.X, c.beta, c.inv_lengthscale_sq, c.signal_var, c.iK)
+    saved = out[0].grad_fn.saved_tensors
+    n = c.X.shape[0]
+    largest = max(t.numel() for t in saved)
+    assert largest <= c.iK.numel()  # the model's own iK, E x n x n; nothing per pair
+    assert all(t.numel() < 3 * 3 * n * n for t in saved)
+
+
+class _ConstantPolicy(torch.nn.Module):
+    """u = a constant (learnable): enough to exercise step/rollout here."""
+
+    def __init__(self, value: float):
+        super().__init__()
+        self.u = torch.nn.Parameter(torch.tensor([value]))
+
+    def forward(self, x):
+        return self.u.expand(*x.shape[:-1], 1)
+
+    def predict(self, x):
+        return tp.Prediction(
+            self.u, torch.zeros(1, 1, dtype=x.dtype), torch.zeros(x.dim, 1, dtype=x.dtype)
+        )
+
+
+@pytest.mark.parametrize(
+    "prop",
+    [tp.MomentMatching(), tp.Linearization(), tp.ParticleSampling(num_particles=20_000, seed=0)],
+    ids=["mm", "lin", "particles"],
+)
+def test_rollout_shapes_and_gradients(model, prop):
+    # model inputs: 4 states + 1 control; targets: only 3 outputs here, so use D = 3 + 2 dims?
+    g = torch.Generator().manual_seed(2)
+    X = torch.randn(30, 4, generator=g)
+    Y = 0.1 * torch.stack([torch.sin(X[:, 0] + X[:, 3]), X[:, 1] * X[:, 2], torch.cos(X[:, 2])], -1)
+    dyn = tp.GPDynamicsModel(X, Y)
+    dyn.fit(max_iter=40)
+    policy = _ConstantPolicy(0.3)
+    x0 = tp.Gaussian(torch.zeros(3), 0.01 * torch.eye(3))
+    states = prop.rollout(dyn, policy, x0, horizon=5)
+    assert len(states) == 6
+    for s in states:
+        assert s.mean.shape == (3,) and s.cov.shape == (3, 3)
+        assert torch.linalg.eigvalsh(s.cov).min() > -1e-10
+    (grad,) = torch.autograd.grad(states[-1].mean.sum() + states[-1].cov.trace(), policy.u)
+    assert torch.isfinite(grad).all() and grad.abs() > 0
+
+
+def test_rollout_moment_matching_agrees_with_particles_over_steps():
+    g = torch.Generator().manual_seed(2)
+    X = torch.randn(40, 3, generator=g)
+    Y = 0.2 * torch.stack([torch.sin(2 * X[:, 0]) + X[:, 2], torch.cos(X[:, 1] + X[:, 0])], -1)
+    dyn = tp.GPDynamicsModel(X, Y)
+    dyn.fit(max_iter=40)
+    policy = _ConstantPolicy(0.2)
+    x0 = tp.Gaussian(torch.tensor([0.1, -0.1]), 0.02 * torch.eye(2))
+    mm = tp.MomentMatching().rollout(dyn, policy, x0, 4)
+    pa = tp.ParticleSampling(num_particles=200_000, seed=1).rollout(dyn, policy, x0, 4)
+    # one step is exact; later steps differ only by the Gaussian approximation
+    torch.testing.assert_close(mm[1].mean, pa[1].mean, atol=5e-3, rtol=0)
+    torch.testing.assert_close(mm[1].cov, pa[1].cov, atol=2e-3, rtol=0)
+    torch.testing.assert_close(mm[4].mean, pa[4].mean, atol=5e-2, rtol=0)

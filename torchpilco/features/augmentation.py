@@ -1,0 +1,109 @@
+"""State augmentation by the sines and cosines of angles, for propagators and the loop.
+
+A propagator's ``augment`` (protocol :class:`~torchpilco.propagation.Augmentation`)
+maps the state Gaussian ``p(x)`` to the joint Gaussian of ``z = [x; phi(x)]`` and
+maps points ``x`` to ``z``. :class:`AngleFeatures` is that map for
+``phi(x) = [sin x_I; cos x_I]`` with the exact mean and covariance of math.md
+Sec. 4 (the formulas live in :mod:`torchpilco.features.angles`; this module only
+packages them for a fixed state dimension and names the parts of ``z``).
+
+For the cart-pole (state ``[x, dx, dtheta, theta]``, angle index 3)::
+
+    z = [x, dx, dtheta, theta, sin theta, cos theta]        # P = 6
+
+and PILCO's GP inputs ``[x, dx, dtheta, sin theta, cos theta, u]`` are
+``aug.without_angles() + [P]`` (the raw angle, which grows without bound when
+the pole turns over, is left out).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+from torch import Tensor
+
+from torchpilco.distributions import Gaussian
+from torchpilco.features import angles
+
+__all__ = ["AngleFeatures"]
+
+
+class AngleFeatures(angles.AngleFeatures):
+    """``z = [x; sin x_I; cos x_I]`` for a ``D``-dim state, on Gaussians and on points.
+
+    Implements the :class:`~torchpilco.propagation.Augmentation` protocol:
+    ``aug(Gaussian over x)`` is the exact joint Gaussian over ``z`` (`D + 2k`) and
+    ``aug.points(x)`` maps `... x D` to `... x (D + 2k)`. A
+    :class:`~torchpilco.distributions.Particles` input gives Particles of ``z``.
+    It is also a :class:`~torchpilco.features.angles.FeatureMap` (``replace=False``).
+
+    Args:
+        state_dim: ``D``.
+        angle_dims: the ``k`` distinct angle dimensions ``I`` (each in ``[0, D)``).
+
+    Example:
+        >>> import torch, torchpilco as tp
+        >>> from torchpilco.features.augmentation import AngleFeatures
+        >>> aug = AngleFeatures(4, [3])
+        >>> aug.dim, aug.sin_dims, aug.cos_dims
+        (6, [4], [5])
+    """
+
+    def __init__(self, state_dim: int, angle_dims: Sequence[int] | Tensor) -> None:
+        if isinstance(state_dim, bool) or not isinstance(state_dim, int) or state_dim < 1:
+            raise ValueError(f"state_dim must be a positive int, got {state_dim!r}")
+        super().__init__(angle_dims, replace=False)
+        # validates the indices against the state dimension (raises ValueError)
+        angles._check_index(self.angle_dims, state_dim, "angle_dims")
+        self.state_dim = state_dim
+
+    # -- the parts of z ---------------------------------------------------------------------
+    @property
+    def dim(self) -> int:
+        """``P = D + 2k``, the dimension of ``z``."""
+        return self.state_dim + 2 * len(self.angle_dims)
+
+    @property
+    def sin_dims(self) -> list[int]:
+        """Positions of ``sin x_I`` in ``z`` (in the order of ``angle_dims``)."""
+        k = len(self.angle_dims)
+        return list(range(self.state_dim, self.state_dim + k))
+
+    @property
+    def cos_dims(self) -> list[int]:
+        """Positions of ``cos x_I`` in ``z``."""
+        k = len(self.angle_dims)
+        return list(range(self.state_dim + k, self.state_dim + 2 * k))
+
+    def without_angles(self) -> list[int]:
+        """Positions in ``z`` of everything but the raw angles (PILCO's GP/policy inputs)."""
+        return [i for i in range(self.dim) if i not in self.angle_dims]
+
+    # -- the Augmentation protocol ----------------------------------------------------------
+    def points(self, x: Tensor) -> Tensor:
+        """``z`` for states `... x D`, returning `... x (D + 2k)`."""
+        self._check_dim(x.shape[-1] if isinstance(x, Tensor) and x.dim() > 0 else None)
+        return angles.augment_angles_points(x, self.angle_dims)
+
+    def forward(self, x: Tensor | Gaussian) -> Tensor | Gaussian:
+        """The joint Gaussian of ``[x; sin x_I; cos x_I]`` (or ``points`` for a Tensor).
+
+        Args:
+            x: state Gaussian (mean `... x D`, cov `... x D x D`), Particles, or points.
+
+        Returns:
+            Gaussian (Particles for Particles) over `D + 2k` dims, or `... x (D + 2k)` points.
+        """
+        if isinstance(x, Gaussian):
+            self._check_dim(x.dim)
+            return angles.augment_angles(x, self.angle_dims)
+        if isinstance(x, Tensor):
+            return self.points(x)
+        raise TypeError(f"expected a torchpilco.Gaussian or a Tensor, got {type(x).__name__}")
+
+    def _check_dim(self, d: int | None) -> None:
+        if d != self.state_dim:
+            raise ValueError(f"AngleFeatures expects {self.state_dim}-dim states, got {d}")
+
+    def extra_repr(self) -> str:
+        return f"state_dim={self.state_dim}, angle_dims={self.angle_dims}"

@@ -1,0 +1,137 @@
+"""Moment-matched sine squashing of actions (math.md Sec. 4).
+
+PILCO bounds a pre-saturation action ``u'`` by
+
+    u = u_max (9 sin u' + sin 3u') / 8,
+
+which lies in ``[-u_max, u_max]`` and is flat at the bounds. For Gaussian ``u'`` the
+sines of the augmented vector ``v = [u'; 3u'] = P u'`` (``P = [I; 3I]``, covariance
+``P S P^T``) have exact moments, so the mean and covariance of ``u`` are exact. The
+input-output covariance follows from Stein's lemma,
+
+    cov[u', u] = S diag(g),   g = E[du/du'] = u_max (9 e^{-s/2} cos mu + 3 e^{-9s/2} cos 3mu) / 8,
+
+which is the exact formula ``cov[v, sin v] = cov[v] diag(e^{-s_v/2} cos mu_v)`` pulled
+back through ``P``. If ``u'`` was itself predicted from a state ``x`` with
+``C = cov[x, u']``, then ``cov[x, u] = C diag(g)`` (exact when ``x`` and ``u'`` are
+jointly Gaussian; no inverse of ``S`` is needed, so a singular ``S`` is fine).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import torch
+from torch import Tensor
+
+from torchpilco.distributions import Gaussian, Prediction
+from torchpilco.features.angles import _check_mean_cov, _sinusoid_moments
+
+__all__ = ["saturate", "saturate_points", "saturation_moments", "as_max_action"]
+
+
+def as_max_action(
+    max_action: float | Sequence[float] | Tensor, action_dim: int, dtype=None, device=None
+) -> Tensor:
+    """Validate a bound and return it as an `F` tensor.
+
+    Args:
+        max_action: a positive scalar (the same bound for every action) or `F` bounds.
+        action_dim: ``F``.
+        dtype: dtype of the result (the default dtype if omitted and not a tensor).
+        device: device of the result.
+
+    Returns:
+        `F` tensor of positive finite bounds ``u_max``.
+    """
+    if isinstance(max_action, bool) or max_action is None:
+        raise TypeError(f"max_action must be a positive number or `F` numbers, got {max_action!r}")
+    if not isinstance(max_action, Tensor):
+        try:
+            max_action = torch.as_tensor(max_action, dtype=dtype or torch.get_default_dtype())
+        except (TypeError, ValueError, RuntimeError) as err:
+            raise TypeError(f"max_action must be numeric, got {max_action!r}") from err
+    if not max_action.dtype.is_floating_point:
+        max_action = max_action.to(dtype or torch.get_default_dtype())
+    max_action = max_action.to(dtype=dtype or max_action.dtype, device=device)
+    if max_action.dim() == 0:
+        max_action = max_action.expand(action_dim).clone()
+    if max_action.shape != (action_dim,):
+        raise ValueError(
+            f"max_action must be a scalar or have shape ({action_dim},), got {tuple(max_action.shape)}"
+        )
+    if not torch.isfinite(max_action).all() or (max_action <= 0).any():
+        raise ValueError(f"max_action must be positive and finite, got {max_action.tolist()}")
+    return max_action
+
+
+def saturate_points(u: Tensor, max_action: float | Sequence[float] | Tensor) -> Tensor:
+    """Deterministic squashing ``u_max (9 sin u' + sin 3u') / 8``.
+
+    Args:
+        u: `... x F` pre-saturation actions ``u'``.
+        max_action: scalar or `F` bounds.
+
+    Returns:
+        `... x F` actions in ``[-u_max, u_max]``.
+    """
+    if not isinstance(u, Tensor) or u.dim() < 1:
+        raise TypeError("u must be a `... x F` torch.Tensor")
+    u_max = as_max_action(max_action, u.shape[-1], u.dtype, u.device)
+    return u_max * (9.0 * torch.sin(u) + torch.sin(3.0 * u)) / 8.0
+
+
+def saturation_moments(
+    mean: Tensor, cov: Tensor, max_action: float | Sequence[float] | Tensor
+) -> tuple[Tensor, Tensor, Tensor]:
+    """Exact moments of the squashed action for ``u' ~ N(mean, cov)``.
+
+    Args:
+        mean: `... x F` mean of ``u'``.
+        cov: `... x F x F` covariance ``S`` of ``u'``.
+        max_action: scalar or `F` bounds.
+
+    Returns:
+        ``(E[u], cov[u], g)`` with shapes `... x F`, `... x F x F` and `... x F`, where
+        ``g = E[du/du']`` so that ``cov[u', u] = S diag(g)``.
+    """
+    _check_mean_cov(mean, cov, "u'")
+    F = mean.shape[-1]
+    u_max = as_max_action(max_action, F, mean.dtype, mean.device)
+    # 1. the augmented vector v = [u'; 3u'] with covariance P S P^T
+    mean_v = torch.cat([mean, 3.0 * mean], dim=-1)
+    cov_v = torch.cat([torch.cat([cov, 3.0 * cov], -1), torch.cat([3.0 * cov, 9.0 * cov], -1)], -2)
+    # 2. exact moments of sin v
+    index = torch.arange(2 * F, device=mean.device)
+    phase = torch.zeros(2 * F, dtype=mean.dtype, device=mean.device)
+    M_v, V_v, g_v = _sinusoid_moments(mean_v, cov_v, index, phase)
+    # 3. u = B sin v with B = u_max [9/8 I, 1/8 I]
+    B = torch.cat([torch.diag(u_max * 9.0 / 8.0), torch.diag(u_max / 8.0)], dim=-1)  # F x 2F
+    mean_u = M_v @ B.mT
+    cov_u = B @ V_v @ B.mT
+    # 4. expected derivative: d sin(3u')/du' = 3 cos(3u')
+    g = u_max * (9.0 * g_v[..., :F] + 3.0 * g_v[..., F:]) / 8.0
+    return mean_u, 0.5 * (cov_u + cov_u.mT), g
+
+
+def saturate(x: Gaussian | Prediction, max_action: float | Sequence[float] | Tensor) -> Prediction:
+    """Moment-matched squashing of a Gaussian pre-saturation action.
+
+    Args:
+        x: the distribution of ``u'``: a Gaussian (mean `F`, cov `F x F`), or a
+            :class:`Prediction` of ``u'`` from a state ``x`` (cross_cov
+            ``cov[x, u']`` `D x F`), as a policy's network returns it.
+        max_action: scalar or `F` bounds.
+
+    Returns:
+        Prediction of ``u`` with mean `F` and cov `F x F`; its cross_cov is
+        ``cov[u', u]`` (`F x F`) for a Gaussian input and ``cov[x, u]`` (`D x F`)
+        for a Prediction input.
+    """
+    if isinstance(x, Prediction):
+        mean_u, cov_u, g = saturation_moments(x.mean, x.cov, max_action)
+        return Prediction(mean_u, cov_u, x.cross_cov * g.unsqueeze(-2))
+    if not isinstance(x, Gaussian):
+        raise TypeError(f"saturate expects a Gaussian or a Prediction, got {type(x).__name__}")
+    mean_u, cov_u, g = saturation_moments(x.mean, x.cov, max_action)
+    return Prediction(mean_u, cov_u, x.cov * g.unsqueeze(-2))

@@ -1,0 +1,1094 @@
+"""Compass gait walker on a slope (math.md Sec. 8, paper Sec. III-A).
+
+Two rod legs of length ``l`` joined at a hip, point masses ``m`` on the legs (``b`` from the
+hip, ``a`` from the foot) and ``m_h`` at the hip, a hip torque ``u`` and frictionless point
+feet. Between heel strikes the stance foot is a pin joint and the walker is a double
+pendulum; at a heel strike the collision is instantaneous and perfectly inelastic and the
+legs swap roles.
+
+Conventions (all angles in radians):
+
+* Internal (stance/swing) state ``y = [th_st, th_sw, dth_st, dth_sw]``: angles of the legs
+  from the *true* vertical, clockwise positive, i.e. positive when the hip is ahead of that
+  leg's foot. The walker walks towards ``+x``.
+* Paper (left/right) state ``x = [q_l, q_r, dq_l, dq_r]``: the same angles labelled by leg.
+  Which leg is in stance is kept by the environment and reported in ``info["stance"]``.
+* Slope angle ``gamma``: positive downhill (the passive walker of Goswami et al. walks
+  down ``gamma = 0.0525``); the paper's 1 degree *uphill* slope is ``gamma = -pi/180``.
+* World frame: ``x`` horizontal forward, ``y`` vertical up, origin at the stance foot at
+  reset. The slope is the line ``y = -x tan(gamma)``; the slope frame has ``s`` along the slope
+  (forward, i.e. uphill for ``gamma < 0``) and ``n`` along its upward normal.
+* Hip torque ``u`` (stance/swing functions): generalised force ``B u`` with ``B = [-1, 1]^T``,
+  i.e. ``+u`` on the swing leg and ``-u`` on the stance leg.
+
+The functions below are pure numpy/scipy and can be used without the environment.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import gymnasium
+import numpy as np
+from gymnasium import spaces
+from scipy.integrate import solve_ivp
+
+__all__ = [
+    "CompassGaitEnv",
+    "CompassGaitParams",
+    "FixedPoint",
+    "FlowResult",
+    "Impact",
+    "angular_momentum",
+    "collect_rollout",
+    "find_passive_fixed_point",
+    "heel_strike_guard",
+    "hip_kinematics",
+    "impact_map",
+    "kinetic_energy",
+    "left_right_to_stance_swing",
+    "mechanical_energy",
+    "point_mass_kinematics",
+    "poincare_map",
+    "potential_energy",
+    "simulate",
+    "stance_swing_to_left_right",
+    "swing_dynamics",
+    "swing_foot_clearance",
+    "walker_geometry",
+]
+
+#: Default initial state mean of the paper, ``[q_l, q_r, dq_l, dq_r]`` with the left leg in stance.
+PAPER_INITIAL_MEAN = (-0.36, 0.23, 0.0, -0.8)
+#: Default initial state covariance of the paper (``1e-4 I``).
+PAPER_INITIAL_VARIANCE = 1e-4
+#: The passive period-one gait on ``gamma = 0.0525`` quoted in math.md Sec. 8 (4 digits).
+PASSIVE_GAMMA = 0.0525
+PASSIVE_FIXED_POINT = (-0.2188, 0.3238, 1.0929, 0.3762)
+
+
+@dataclass(frozen=True)
+class CompassGaitParams:
+    """Physical parameters of the compass gait walker and its fall thresholds.
+
+    Attributes:
+        gamma: slope angle (rad), positive downhill; the default is 1 degree uphill.
+        l: leg length (m).
+        a: distance of the leg mass from the foot (m).
+        b: distance of the leg mass from the hip (m); ``a + b == l``.
+        m: mass of each leg (kg).
+        m_h: hip mass (kg).
+        g: gravitational acceleration (m/s^2).
+        max_torque: hip torque limit (N m); actions are clipped to ``[-max_torque, max_torque]``.
+        alpha_min: inter-leg angle (rad) the swing foot must be ahead of the stance foot before
+            a ground contact counts as a heel strike; contacts at mid-stance
+            (``|th_sw - th_st| < alpha_min``) are ignored (the foot is assumed to clear the
+            ground, "foot scuffing" is not modelled).
+        min_hip_height: the walker has fallen when the hip is lower than this above the slope
+            (m, measured along the slope normal).
+        max_leg_angle: the walker has fallen when a leg is further than this from the true
+            vertical (rad).
+    """
+
+    gamma: float = -math.pi / 180.0
+    l: float = 1.0
+    a: float = 0.5
+    b: float = 0.5
+    m: float = 5.0
+    m_h: float = 10.0
+    g: float = 9.81
+    max_torque: float = 20.0
+    alpha_min: float = 0.02
+    min_hip_height: float = 0.7
+    max_leg_angle: float = math.pi / 2.0
+
+    def __post_init__(self) -> None:
+        for name in ("gamma", "l", "a", "b", "m", "m_h", "g", "max_torque", "alpha_min"):
+            value = getattr(self, name)
+            if not isinstance(value, (int, float)) or not math.isfinite(value):
+                raise ValueError(f"CompassGaitParams.{name} must be a finite number, got {value!r}")
+        for name in ("l", "a", "b", "m", "m_h", "g", "max_torque"):
+            if getattr(self, name) <= 0:
+                raise ValueError(f"CompassGaitParams.{name} must be positive, got {getattr(self, name)}")
+        if abs(self.a + self.b - self.l) > 1e-9 * self.l:
+            raise ValueError(f"CompassGaitParams needs a + b == l, got a={self.a}, b={self.b}, l={self.l}")
+        if not 0.0 <= self.alpha_min < 0.5:
+            raise ValueError(f"CompassGaitParams.alpha_min must be in [0, 0.5), got {self.alpha_min}")
+        if not abs(self.gamma) < 0.5:
+            raise ValueError(f"CompassGaitParams.gamma must satisfy |gamma| < 0.5 rad, got {self.gamma}")
+        if not 0.0 <= self.min_hip_height < self.l:
+            raise ValueError(
+                f"CompassGaitParams.min_hip_height must be in [0, l), got {self.min_hip_height}"
+            )
+        if not 0.0 < self.max_leg_angle <= math.pi:
+            raise ValueError(
+                f"CompassGaitParams.max_leg_angle must be in (0, pi], got {self.max_leg_angle}"
+            )
+
+
+# ----------------------------------------------------------------------------------------------
+# Pure dynamics (stance/swing coordinates)
+# ----------------------------------------------------------------------------------------------
+
+
+def _as_state(state: Any, name: str = "state") -> np.ndarray:
+    y = np.asarray(state, dtype=np.float64)
+    if y.ndim == 0 or y.shape[-1] != 4:
+        raise ValueError(f"{name} must have a last dimension of size 4, got shape {y.shape}")
+    return y
+
+
+def swing_dynamics(state: Any, u: Any, params: CompassGaitParams) -> np.ndarray:
+    """Time derivative of the swing phase, ``M(q) qdd = B u - bias(q, dq)`` (math.md Sec. 8).
+
+    Args:
+        state: `... x 4` stance/swing state ``[th_st, th_sw, dth_st, dth_sw]``.
+        u: `...` (or scalar) hip torque; ``+u`` acts on the swing leg, ``-u`` on the stance leg.
+        params: walker parameters.
+
+    Returns:
+        `... x 4` derivative ``[dth_st, dth_sw, ddth_st, ddth_sw]``.
+    """
+    y = _as_state(state)
+    u = np.asarray(u, dtype=np.float64)
+    p = params
+    th_st, th_sw, d_st, d_sw = y[..., 0], y[..., 1], y[..., 2], y[..., 3]
+    # 1. Mass matrix M(q) (symmetric, positive definite).
+    m11 = (p.m_h + p.m) * p.l**2 + p.m * p.a**2
+    m12 = -p.m * p.l * p.b * np.cos(th_sw - th_st)
+    m22 = p.m * p.b**2
+    # 2. Coriolis/centripetal plus gravity terms.
+    s = np.sin(th_st - th_sw)
+    bias1 = -p.m * p.l * p.b * d_sw**2 * s - (p.m_h * p.l + p.m * (p.a + p.l)) * p.g * np.sin(th_st)
+    bias2 = p.m * p.l * p.b * d_st**2 * s + p.m * p.b * p.g * np.sin(th_sw)
+    # 3. Solve the 2 x 2 system by Cramer's rule.
+    r1 = -u - bias1
+    r2 = u - bias2
+    det = m11 * m22 - m12**2
+    dd_st = (m22 * r1 - m12 * r2) / det
+    dd_sw = (m11 * r2 - m12 * r1) / det
+    return np.stack(np.broadcast_arrays(d_st, d_sw, dd_st, dd_sw), axis=-1)
+
+
+def _make_rhs(params: CompassGaitParams) -> Callable[[float, np.ndarray, float], list[float]]:
+    """Scalar (``math``-module) version of :func:`swing_dynamics` for ``solve_ivp`` (fast)."""
+    p = params
+    m11 = (p.m_h + p.m) * p.l**2 + p.m * p.a**2
+    mlb = p.m * p.l * p.b
+    m22 = p.m * p.b**2
+    g1 = (p.m_h * p.l + p.m * (p.a + p.l)) * p.g
+    g2 = p.m * p.b * p.g
+    cos, sin = math.cos, math.sin
+
+    def rhs(t: float, y: np.ndarray, u: float) -> list[float]:
+        th_st, th_sw, d_st, d_sw = y
+        m12 = -mlb * cos(th_sw - th_st)
+        s = sin(th_st - th_sw)
+        r1 = -u + mlb * d_sw * d_sw * s + g1 * sin(th_st)
+        r2 = u - mlb * d_st * d_st * s - g2 * sin(th_sw)
+        det = m11 * m22 - m12 * m12
+        return [d_st, d_sw, (m22 * r1 - m12 * r2) / det, (m11 * r2 - m12 * r1) / det]
+
+    return rhs
+
+
+def heel_strike_guard(state: Any, params: CompassGaitParams) -> np.ndarray:
+    """Heel-strike guard ``2 gamma - th_st - th_sw`` (zero when both feet are on the slope).
+
+    Args:
+        state: `... x 4` stance/swing state.
+        params: walker parameters.
+
+    Returns:
+        `...` guard value; with the swing foot ahead (``th_sw < th_st``) it is positive while
+        the swing foot is above the slope.
+    """
+    y = _as_state(state)
+    return 2.0 * params.gamma - y[..., 0] - y[..., 1]
+
+
+def swing_foot_clearance(state: Any, params: CompassGaitParams) -> np.ndarray:
+    """Height of the swing foot above the slope, along the slope normal.
+
+    ``l [cos(th_st - gamma) - cos(th_sw - gamma)] = 2 l sin(guard / 2) sin((th_st - th_sw) / 2)``.
+
+    Args:
+        state: `... x 4` stance/swing state.
+        params: walker parameters.
+
+    Returns:
+        `...` clearance (m); negative when the foot is below the slope.
+    """
+    y = _as_state(state)
+    return params.l * (np.cos(y[..., 0] - params.gamma) - np.cos(y[..., 1] - params.gamma))
+
+
+def _contact_function(params: CompassGaitParams) -> Callable[[float, np.ndarray, float], float]:
+    """Event function ``max(guard, alpha + alpha_min)``, ``alpha = th_sw - th_st``.
+
+    It is continuous and crosses zero from above exactly when the guard is non-positive while
+    the swing foot is at least ``alpha_min`` ahead: the heel strike of math.md Sec. 8. If the
+    swing foot is already below the slope when it passes ``alpha = -alpha_min`` (it scuffed
+    the ground at mid-stance, where contacts are ignored), the strike happens there.
+    """
+    two_gamma = 2.0 * params.gamma
+    alpha_min = params.alpha_min
+
+    def contact(t: float, y: np.ndarray, u: float) -> float:
+        return max(two_gamma - y[0] - y[1], y[1] - y[0] + alpha_min)
+
+    contact.terminal = True  # type: ignore[attr-defined]
+    contact.direction = -1.0  # type: ignore[attr-defined]
+    return contact
+
+
+def impact_map(state: Any, params: CompassGaitParams) -> np.ndarray:
+    """Heel-strike map: perfectly inelastic collision and swap of the leg roles.
+
+    Angular momentum of the whole walker about the new contact point and of the trailing leg
+    about the hip are conserved, ``Q+ [dth_sw+, dth_st+] = Q- [dth_sw-, dth_st-]`` with the
+    ``Q`` matrices of math.md Sec. 8; the angles swap, ``th_st+ = th_sw-, th_sw+ = th_st-``.
+
+    Args:
+        state: `... x 4` pre-impact stance/swing state.
+        params: walker parameters.
+
+    Returns:
+        `... x 4` post-impact stance/swing state (in the new roles).
+    """
+    y = _as_state(state)
+    p = params
+    th_st, th_sw, d_st, d_sw = y[..., 0], y[..., 1], y[..., 2], y[..., 3]
+    # 1. Inter-leg angle and the two momentum matrices (velocities ordered [swing, stance]).
+    c = np.cos(th_sw - th_st)
+    mab = p.m * p.a * p.b
+    qm11, qm12 = -mab, -mab + (p.m_h * p.l**2 + 2.0 * p.m * p.a * p.l) * c
+    qm21, qm22 = 0.0, -mab
+    qp11 = p.m * p.b * (p.b - p.l * c)
+    qp12 = p.m * p.l * (p.l - p.b * c) + p.m * p.a**2 + p.m_h * p.l**2
+    qp21 = p.m * p.b**2
+    qp22 = -p.m * p.b * p.l * c
+    # 2. Right-hand side Q- [dth_sw-, dth_st-].
+    h1 = qm11 * d_sw + qm12 * d_st
+    h2 = qm21 * d_sw + qm22 * d_st
+    # 3. Solve Q+ [dth_sw+, dth_st+] = h; the first entry belongs to the new swing leg.
+    det = qp11 * qp22 - qp12 * qp21
+    d_sw_new = (qp22 * h1 - qp12 * h2) / det
+    d_st_new = (qp11 * h2 - qp21 * h1) / det
+    return np.stack(np.broadcast_arrays(th_sw, th_st, d_st_new, d_sw_new), axis=-1)
+
+
+def point_mass_kinematics(state: Any, params: CompassGaitParams) -> tuple[np.ndarray, np.ndarray]:
+    """Positions and velocities of the three point masses relative to the stance foot.
+
+    Args:
+        state: `... x 4` stance/swing state.
+        params: walker parameters.
+
+    Returns:
+        ``(positions, velocities)``, each `... x 3 x 2` in the world axes (x forward, y up),
+        masses ordered ``[stance-leg mass, hip, swing-leg mass]``.
+    """
+    y = _as_state(state)
+    p = params
+    th_st, th_sw, d_st, d_sw = y[..., 0], y[..., 1], y[..., 2], y[..., 3]
+    e_st = np.stack([np.sin(th_st), np.cos(th_st)], axis=-1)  # stance foot -> hip
+    e_sw = np.stack([np.sin(th_sw), np.cos(th_sw)], axis=-1)  # swing foot -> hip
+    de_st = np.stack([np.cos(th_st), -np.sin(th_st)], axis=-1) * d_st[..., None]
+    de_sw = np.stack([np.cos(th_sw), -np.sin(th_sw)], axis=-1) * d_sw[..., None]
+    r_hip = p.l * e_st
+    v_hip = p.l * de_st
+    positions = np.stack([p.a * e_st, r_hip, r_hip - p.b * e_sw], axis=-2)
+    velocities = np.stack([p.a * de_st, v_hip, v_hip - p.b * de_sw], axis=-2)
+    return positions, velocities
+
+
+def swing_foot_position(state: Any, params: CompassGaitParams) -> np.ndarray:
+    """Swing foot position relative to the stance foot, world axes.
+
+    Args:
+        state: `... x 4` stance/swing state.
+        params: walker parameters.
+
+    Returns:
+        `... x 2` position ``l [sin th_st - sin th_sw, cos th_st - cos th_sw]``.
+    """
+    y = _as_state(state)
+    return params.l * np.stack(
+        [np.sin(y[..., 0]) - np.sin(y[..., 1]), np.cos(y[..., 0]) - np.cos(y[..., 1])], axis=-1
+    )
+
+
+def kinetic_energy(state: Any, params: CompassGaitParams) -> np.ndarray:
+    """Kinetic energy ``dq^T M(q) dq / 2`` of the swing phase.
+
+    Args:
+        state: `... x 4` stance/swing state.
+        params: walker parameters.
+
+    Returns:
+        `...` kinetic energy (J).
+    """
+    y = _as_state(state)
+    p = params
+    th_st, th_sw, d_st, d_sw = y[..., 0], y[..., 1], y[..., 2], y[..., 3]
+    m11 = (p.m_h + p.m) * p.l**2 + p.m * p.a**2
+    m12 = -p.m * p.l * p.b * np.cos(th_sw - th_st)
+    m22 = p.m * p.b**2
+    return 0.5 * (m11 * d_st**2 + 2.0 * m12 * d_st * d_sw + m22 * d_sw**2)
+
+
+def potential_energy(state: Any, params: CompassGaitParams) -> np.ndarray:
+    """Gravitational potential energy, zero at the height of the stance foot.
+
+    Args:
+        state: `... x 4` stance/swing state.
+        params: walker parameters.
+
+    Returns:
+        `...` potential energy ``g [(m_h l + m (a + l)) cos th_st - m b cos th_sw]`` (J).
+    """
+    y = _as_state(state)
+    p = params
+    return p.g * ((p.m_h * p.l + p.m * (p.a + p.l)) * np.cos(y[..., 0]) - p.m * p.b * np.cos(y[..., 1]))
+
+
+def mechanical_energy(state: Any, params: CompassGaitParams) -> np.ndarray:
+    """Total mechanical energy (kinetic plus potential), conserved in a torque-free swing.
+
+    With a hip torque its rate is ``u (dth_sw - dth_st)``.
+
+    Args:
+        state: `... x 4` stance/swing state.
+        params: walker parameters.
+
+    Returns:
+        `...` energy (J).
+    """
+    return kinetic_energy(state, params) + potential_energy(state, params)
+
+
+def angular_momentum(state: Any, params: CompassGaitParams, point: Any = (0.0, 0.0)) -> np.ndarray:
+    """Angular momentum of the whole walker about a point (counter-clockwise positive).
+
+    ``H = sum_i m_i (r_i - point) x v_i`` over the three point masses (the legs are modelled
+    as point masses, so there is no rotational inertia term).
+
+    Args:
+        state: `... x 4` stance/swing state.
+        params: walker parameters.
+        point: `... x 2` (or `2`) point, relative to the stance foot, world axes.
+
+    Returns:
+        `...` angular momentum (kg m^2 / s).
+    """
+    r, v = point_mass_kinematics(state, params)
+    p = params
+    masses = np.array([p.m, p.m_h, p.m])
+    d = r - np.asarray(point, dtype=np.float64)[..., None, :]
+    cross = d[..., 0] * v[..., 1] - d[..., 1] * v[..., 0]
+    return np.sum(masses * cross, axis=-1)
+
+
+def hip_kinematics(state: Any, params: CompassGaitParams) -> dict[str, np.ndarray]:
+    """Hip position and velocity relative to the stance foot, in world and slope frames.
+
+    Args:
+        state: `... x 4` stance/swing state.
+        params: walker parameters.
+
+    Returns:
+        Dict of `... x 2` arrays: ``position`` ``l [sin th_st, cos th_st]`` and ``velocity``
+        ``l dth_st [cos th_st, -sin th_st]`` (world axes), ``position_slope`` and
+        ``velocity_slope`` (``[along, normal]``, along = forward/uphill for ``gamma < 0``).
+    """
+    y = _as_state(state)
+    p = params
+    th, dth = y[..., 0], y[..., 2]
+    rel = th - p.gamma
+    return {
+        "position": p.l * np.stack([np.sin(th), np.cos(th)], axis=-1),
+        "velocity": p.l * dth[..., None] * np.stack([np.cos(th), -np.sin(th)], axis=-1),
+        "position_slope": p.l * np.stack([np.sin(rel), np.cos(rel)], axis=-1),
+        "velocity_slope": p.l * dth[..., None] * np.stack([np.cos(rel), -np.sin(rel)], axis=-1),
+    }
+
+
+def walker_geometry(
+    state: Any, stance: Any, stance_foot_s: Any, params: CompassGaitParams
+) -> dict[str, np.ndarray]:
+    """World positions of the feet and the hip (x forward, y up; origin on the slope).
+
+    Args:
+        state: `... x 4` stance/swing state.
+        stance: `...` (or scalar) ``"left"``/``"right"``, the stance leg.
+        stance_foot_s: `...` (or scalar) position of the stance foot along the slope (m).
+        params: walker parameters.
+
+    Returns:
+        Dict of `... x 2` arrays: ``stance_foot``, ``hip``, ``swing_foot``, ``left_foot``,
+        ``right_foot``.
+    """
+    y = _as_state(state)
+    s = np.asarray(stance_foot_s, dtype=np.float64)
+    e_s = np.array([math.cos(params.gamma), -math.sin(params.gamma)])
+    foot = s[..., None] * e_s
+    hip = foot + params.l * np.stack([np.sin(y[..., 0]), np.cos(y[..., 0])], axis=-1)
+    swing = hip - params.l * np.stack([np.sin(y[..., 1]), np.cos(y[..., 1])], axis=-1)
+    left = (np.asarray(stance) == "left")[..., None]
+    foot, swing = np.broadcast_arrays(foot, swing)
+    return {
+        "stance_foot": foot,
+        "hip": hip,
+        "swing_foot": swing,
+        "left_foot": np.where(left, foot, swing),
+        "right_foot": np.where(left, swing, foot),
+    }
+
+
+def stance_swing_to_left_right(state: Any, stance: str) -> np.ndarray:
+    """Relabel a stance/swing state ``[th_st, th_sw, dth_st, dth_sw]`` as ``[q_l, q_r, dq_l, dq_r]``.
+
+    Args:
+        state: `... x 4` stance/swing state.
+        stance: ``"left"`` or ``"right"``, the leg in stance.
+
+    Returns:
+        `... x 4` left/right state (a new array).
+    """
+    y = _as_state(state)
+    _check_stance(stance)
+    return y.copy() if stance == "left" else y[..., [1, 0, 3, 2]]
+
+
+def left_right_to_stance_swing(state: Any, stance: str) -> np.ndarray:
+    """Inverse of :func:`stance_swing_to_left_right` (the relabelling is its own inverse).
+
+    Args:
+        state: `... x 4` left/right state ``[q_l, q_r, dq_l, dq_r]``.
+        stance: ``"left"`` or ``"right"``, the leg in stance.
+
+    Returns:
+        `... x 4` stance/swing state (a new array).
+    """
+    return stance_swing_to_left_right(state, stance)
+
+
+def _check_stance(stance: Any) -> None:
+    if stance not in ("left", "right"):
+        raise ValueError(f"stance must be 'left' or 'right', got {stance!r}")
+
+
+# ----------------------------------------------------------------------------------------------
+# Hybrid integration
+# ----------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Impact:
+    """One heel strike.
+
+    Attributes:
+        t: time of the strike (s).
+        pre: `4` stance/swing state just before the strike.
+        post: `4` stance/swing state just after it (new roles).
+        step_length: distance along the slope from the old to the new stance foot (m).
+    """
+
+    t: float
+    pre: np.ndarray
+    post: np.ndarray
+    step_length: float
+
+
+@dataclass(frozen=True)
+class FlowResult:
+    """Result of :func:`simulate`.
+
+    Attributes:
+        state: `4` stance/swing state at ``t`` (in the roles after the last impact).
+        t: time reached (equals the requested end time unless ``completed`` is False).
+        impacts: heel strikes in time order.
+        completed: False when the integration stopped early (``max_impacts`` reached).
+    """
+
+    state: np.ndarray
+    t: float
+    impacts: list[Impact] = field(default_factory=list)
+    completed: bool = True
+
+
+def simulate(
+    state: Any,
+    duration: float,
+    u: float,
+    params: CompassGaitParams,
+    *,
+    t0: float = 0.0,
+    torque_follows_swing: bool = True,
+    detect_impacts: bool = True,
+    max_impacts: int | None = 20,
+    rtol: float = 1e-9,
+    atol: float = 1e-10,
+) -> FlowResult:
+    """Integrate the hybrid dynamics for ``duration`` seconds with a constant hip torque.
+
+    ``solve_ivp`` (DOP853) runs with a terminal event for the heel strike (see
+    :func:`_contact_function`); at each strike the impact map is applied and integration
+    restarts from the post-impact state, so any number of strikes inside the interval is
+    handled.
+
+    Args:
+        state: `4` stance/swing state at ``t0``.
+        duration: integration time (s), ``>= 0``.
+        u: hip torque held constant over the interval (zero-order hold), acting ``+u`` on the
+            swing leg at ``t0``.
+        params: walker parameters.
+        t0: start time (only shifts the reported times).
+        torque_follows_swing: if True the torque stays on whichever leg is swinging; if False
+            it stays on the same physical leg (a motor fixed between the legs), so its sign in
+            stance/swing coordinates flips at every strike.
+        detect_impacts: if False, integrate the swing phase only (no events), e.g. to check
+            energy conservation.
+        max_impacts: stop early (``completed=False``) after this many strikes (guards against
+            a Zeno-like chatter of a collapsing walker); None for no limit.
+        rtol: relative tolerance of the integrator.
+        atol: absolute tolerance of the integrator.
+
+    Returns:
+        A :class:`FlowResult`.
+    """
+    y = np.array(_as_state(state), dtype=np.float64).reshape(4)
+    if not np.all(np.isfinite(y)):
+        raise ValueError(f"state must be finite, got {y}")
+    if not (math.isfinite(duration) and duration >= 0):
+        raise ValueError(f"duration must be finite and non-negative, got {duration}")
+    rhs = _make_rhs(params)
+    events = [_contact_function(params)] if detect_impacts else None
+    t, t_end = float(t0), float(t0) + float(duration)
+    u = float(u)
+    impacts: list[Impact] = []
+    # 1. Integrate until the end of the interval, restarting after every heel strike.
+    while t < t_end:
+        sol = solve_ivp(
+            rhs, (t, t_end), y, method="DOP853", events=events, args=(u,), rtol=rtol, atol=atol
+        )
+        if sol.status == -1:
+            raise RuntimeError(f"compass gait integration failed: {sol.message}")
+        if sol.status != 1:
+            y = sol.y[:, -1].copy()
+            t = t_end
+            break
+        # 2. A heel strike: map the state and swap the roles of the legs.
+        t = float(sol.t_events[0][0])
+        pre = sol.y_events[0][0].copy()
+        post = impact_map(pre, params)
+        g = params.gamma
+        step = params.l * (math.sin(pre[0] - g) - math.sin(pre[1] - g))
+        impacts.append(Impact(t=t, pre=pre, post=post, step_length=step))
+        y = post
+        if not torque_follows_swing:
+            u = -u
+        if max_impacts is not None and len(impacts) >= max_impacts:
+            return FlowResult(state=y, t=t, impacts=impacts, completed=t >= t_end)
+    return FlowResult(state=y, t=t, impacts=impacts, completed=True)
+
+
+def poincare_map(
+    state: Any,
+    params: CompassGaitParams,
+    *,
+    u: float = 0.0,
+    max_time: float = 5.0,
+    rtol: float = 1e-12,
+    atol: float = 1e-12,
+) -> tuple[np.ndarray, float, float]:
+    """Step-to-step map from one post-impact state to the next.
+
+    Args:
+        state: `4` stance/swing state just after a heel strike.
+        params: walker parameters.
+        u: constant hip torque on the swing leg.
+        max_time: give up (ValueError) when no heel strike happens within this time.
+        rtol: relative tolerance of the integrator.
+        atol: absolute tolerance of the integrator.
+
+    Returns:
+        ``(next_state, step_period, step_length)``: `4` next post-impact state, time to the
+        strike (s) and distance along the slope between the feet at the strike (m).
+    """
+    res = simulate(state, max_time, u, params, max_impacts=1, rtol=rtol, atol=atol)
+    if not res.impacts:
+        raise ValueError(f"no heel strike within {max_time} s from state {np.asarray(state)}")
+    imp = res.impacts[0]
+    return imp.post, imp.t, imp.step_length
+
+
+@dataclass(frozen=True)
+class FixedPoint:
+    """A period-one gait (fixed point of the step-to-step map).
+
+    Attributes:
+        state: `4` post-impact stance/swing state.
+        period: step period (s).
+        step_length: step length along the slope (m).
+        residual: max-norm of ``P(state) - state``.
+        eigenvalues: `3` eigenvalues of the Jacobian of the map restricted to the section
+            (all inside the unit circle: the gait is stable).
+        iterations: Newton iterations used.
+    """
+
+    state: np.ndarray
+    period: float
+    step_length: float
+    residual: float
+    eigenvalues: np.ndarray
+    iterations: int
+
+
+def find_passive_fixed_point(
+    params: CompassGaitParams,
+    guess: Any = PASSIVE_FIXED_POINT,
+    *,
+    u: float = 0.0,
+    tol: float = 1e-11,
+    max_iter: int = 20,
+    fd_step: float = 1e-6,
+) -> FixedPoint:
+    """Refine a period-one gait by Newton's method on the Poincare map.
+
+    The section is the post-impact set ``th_st + th_sw = 2 gamma``; it is parametrised by
+    ``z = [th_st, dth_st, dth_sw]`` (``th_sw = 2 gamma - th_st``) and Newton's method solves
+    ``P(z) - z = 0`` with a central finite-difference Jacobian.
+
+    Args:
+        params: walker parameters (``gamma > 0`` for a passive gait).
+        guess: `4` post-impact stance/swing state near the gait.
+        u: constant hip torque.
+        tol: stop when the max-norm of the Newton update is below this.
+        max_iter: maximum number of Newton iterations.
+        fd_step: finite-difference step.
+
+    Returns:
+        A :class:`FixedPoint`.
+    """
+    two_gamma = 2.0 * params.gamma
+
+    def lift(z: np.ndarray) -> np.ndarray:
+        return np.array([z[0], two_gamma - z[0], z[1], z[2]])
+
+    def f(z: np.ndarray) -> np.ndarray:
+        nxt, _, _ = poincare_map(lift(z), params, u=u)
+        return nxt[[0, 2, 3]]
+
+    g0 = np.asarray(guess, dtype=np.float64)
+    z = np.array([g0[0], g0[2], g0[3]])
+    jac = np.eye(3)
+    it = 0
+    # 1. Newton iterations with a central-difference Jacobian of P(z) - z.
+    for it in range(1, max_iter + 1):
+        fz = f(z)
+        jac = np.empty((3, 3))
+        for j in range(3):
+            h = np.zeros(3)
+            h[j] = fd_step
+            jac[:, j] = (f(z + h) - f(z - h)) / (2.0 * fd_step)
+        delta = np.linalg.solve(jac - np.eye(3), -(fz - z))
+        z = z + delta
+        if np.max(np.abs(delta)) < tol:
+            break
+    # 2. Report the gait at the refined point.
+    y = lift(z)
+    nxt, period, length = poincare_map(y, params, u=u)
+    return FixedPoint(
+        state=y,
+        period=period,
+        step_length=length,
+        residual=float(np.max(np.abs(nxt - y))),
+        eigenvalues=np.linalg.eigvals(jac),
+        iterations=it,
+    )
+
+
+# ----------------------------------------------------------------------------------------------
+# Gymnasium environment
+# ----------------------------------------------------------------------------------------------
+
+_COORDINATES = ("left_right", "stance_swing")
+
+
+class CompassGaitEnv(gymnasium.Env):
+    """Compass gait walker on a slope as a Gymnasium environment (paper Sec. III-A).
+
+    Observation (`4`, float64): with ``coordinates="left_right"`` (default) the paper's
+    ``x = [q_l, q_r, dq_l, dq_r]`` (leg angles from the true vertical, forward positive; the
+    stance leg is in ``info["stance"]``); with ``coordinates="stance_swing"``
+    ``[th_st, th_sw, dth_st, dth_sw]``. The observation space bounds (``|angle| <= 2 pi``,
+    ``|rate| <= 200 rad/s``) are far outside anything a walker that has not fallen reaches; an
+    observation is clipped to them, which can only happen after a fall.
+
+    Action (`1`): hip torque (N m) in ``[-max_torque, max_torque]`` (or ``[-1, 1]`` times
+    ``max_torque`` with ``normalized_actions=True``), held constant over the control period
+    ``dt``. Out-of-range values are clipped to the limits (the motor saturates); NaN/inf,
+    non-numeric values or a shape other than `1` (or a scalar) raise ValueError/TypeError. The
+    torque acts in the observation's coordinates as ``B u`` with ``B = [-1, 1]^T``: in
+    ``left_right`` coordinates ``+u`` on the right leg and ``-u`` on the left leg whatever the
+    stance (a motor fixed between the legs, so the sign keeps its meaning through heel strikes
+    inside a control period); in ``stance_swing`` coordinates ``+u`` on the swing leg.
+
+    Control period: ``dt = 0.05`` s by default. The passive step takes about 0.73 s, so a step
+    spans about 15 control periods: enough torque updates to shape a swing (the swing leg's
+    pendulum time scale is ``sqrt(b / g) ~ 0.23`` s) and, as a heel strike falls inside one
+    transition, only ~1 in 15 GP training pairs contains the velocity jump. A larger ``dt``
+    (0.1 s: ~7 per step) makes the torque too coarse and the transitions strongly nonlinear;
+    a smaller one (0.02 s) makes PILCO's horizon longer (a 5 s horizon is 100 moment-matching
+    steps at 0.05 s, 250 at 0.02 s) and its cost grows linearly with the number of steps.
+
+    Episode end: ``terminated`` when the walker has fallen at the end of a control period
+    (hip lower than ``params.min_hip_height`` above the slope, a leg beyond
+    ``params.max_leg_angle`` from the vertical, or more than ``max_impacts_per_step`` heel
+    strikes in one period); ``truncated`` after ``max_episode_steps`` control periods (if
+    given). The fall test is on the state at the end of each period, so every transition
+    spans exactly ``dt`` (good for dynamics-model learning) except a Zeno-like chatter.
+
+    Reward: the hip's displacement along the slope during the period (m), so the return is
+    the distance walked (uphill for ``gamma < 0``). PILCO uses its own cost on the state.
+
+    Info: ``stance`` ("left"/"right"), ``time`` (s), ``steps`` (heel strikes since reset),
+    ``impacts`` (heel strikes in this period), ``distance`` (hip displacement along the slope
+    since reset, m), ``hip_position``/``hip_velocity`` (`2`, world x forward / y up, origin at
+    the stance foot at reset), ``hip_position_slope``/``hip_velocity_slope`` (`2`, along /
+    normal to the slope), ``hip_height`` (above the slope, m), ``stance_foot`` (`2` world
+    position), ``stance_foot_s`` (its position along the slope), ``state_stance_swing`` (`4`),
+    ``state_left_right`` (`4`), ``fall`` ("" or the reason: "hip_height", "leg_angle",
+    "impacts").
+
+    Reset: ``reset(seed=..., options={"state": x, "stance": "left"})`` places the walker at
+    ``x`` (in the env's coordinates) with the given stance leg; without a state it samples
+    ``N(initial_mean, initial_cov)`` with the left leg in stance. A given state with the swing
+    foot below the slope ahead of the stance foot raises ValueError.
+    """
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 20}
+
+    def __init__(
+        self,
+        params: CompassGaitParams | None = None,
+        *,
+        dt: float = 0.05,
+        coordinates: str = "left_right",
+        render_mode: str | None = None,
+        max_episode_steps: int | None = None,
+        normalized_actions: bool = False,
+        initial_mean: Any = None,
+        initial_cov: Any = None,
+        rtol: float = 1e-9,
+        atol: float = 1e-10,
+        max_impacts_per_step: int = 10,
+        render_width: int = 480,
+        render_height: int = 360,
+    ) -> None:
+        super().__init__()
+        if params is None:
+            params = CompassGaitParams()
+        if not isinstance(params, CompassGaitParams):
+            raise TypeError(f"params must be a CompassGaitParams, got {type(params).__name__}")
+        if not (isinstance(dt, (int, float)) and math.isfinite(dt) and dt > 0):
+            raise ValueError(f"dt must be a positive number, got {dt!r}")
+        if coordinates not in _COORDINATES:
+            raise ValueError(f"coordinates must be one of {_COORDINATES}, got {coordinates!r}")
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(
+                f"render_mode must be None or one of {self.metadata['render_modes']}, "
+                f"got {render_mode!r}"
+            )
+        if max_episode_steps is not None and (
+            not isinstance(max_episode_steps, int) or max_episode_steps < 1
+        ):
+            raise ValueError(f"max_episode_steps must be a positive int or None, got {max_episode_steps!r}")
+        if not isinstance(max_impacts_per_step, int) or max_impacts_per_step < 1:
+            raise ValueError(f"max_impacts_per_step must be a positive int, got {max_impacts_per_step!r}")
+        self.params = params
+        self.dt = float(dt)
+        self.coordinates = coordinates
+        self.render_mode = render_mode
+        self.max_episode_steps = max_episode_steps
+        self.normalized_actions = bool(normalized_actions)
+        self.rtol, self.atol = float(rtol), float(atol)
+        self.max_impacts_per_step = max_impacts_per_step
+        self.render_size = (int(render_width), int(render_height))
+        self.metadata = {**self.metadata, "render_fps": 1.0 / self.dt}
+
+        # 1. Initial state distribution (in the env's coordinates, left leg in stance).
+        mean = PAPER_INITIAL_MEAN if initial_mean is None else initial_mean
+        self.initial_mean = np.array(mean, dtype=np.float64)
+        if self.initial_mean.shape != (4,) or not np.all(np.isfinite(self.initial_mean)):
+            raise ValueError(f"initial_mean must be 4 finite numbers, got {mean!r}")
+        cov = PAPER_INITIAL_VARIANCE * np.eye(4) if initial_cov is None else initial_cov
+        self.initial_cov = np.array(cov, dtype=np.float64)
+        if self.initial_cov.shape != (4, 4) or not np.allclose(self.initial_cov, self.initial_cov.T):
+            raise ValueError(f"initial_cov must be a symmetric 4 x 4 matrix, got {cov!r}")
+        try:
+            self._initial_chol = np.linalg.cholesky(self.initial_cov)
+        except np.linalg.LinAlgError:
+            w, v = np.linalg.eigh(self.initial_cov)
+            if np.min(w) < -1e-12 * max(1.0, np.max(np.abs(w))):
+                raise ValueError("initial_cov must be positive semi-definite") from None
+            self._initial_chol = v * np.sqrt(np.clip(w, 0.0, None))
+
+        # 2. Spaces.
+        high = self.params.max_torque if not self.normalized_actions else 1.0
+        self.action_space = spaces.Box(-high, high, shape=(1,), dtype=np.float32)
+        self._obs_high = np.array([2 * np.pi, 2 * np.pi, 200.0, 200.0])
+        self.observation_space = spaces.Box(-self._obs_high, self._obs_high, dtype=np.float64)
+
+        # 3. Hybrid state (set by reset).
+        self._y = np.zeros(4)  # stance/swing state
+        self._stance = "left"
+        self._foot_s = 0.0  # stance foot position along the slope
+        self._hip_s0 = 0.0
+        self._time = 0.0
+        self._steps = 0
+        self._elapsed = 0
+        self._last_impacts = 0
+        self._fall = ""
+        self._renderer: Any = None
+
+    # -- helpers ---------------------------------------------------------------------------
+
+    def _observation(self) -> np.ndarray:
+        x = self._y if self.coordinates == "stance_swing" else stance_swing_to_left_right(self._y, self._stance)
+        return np.clip(x, -self._obs_high, self._obs_high).astype(np.float64)
+
+    def _hip_s(self) -> float:
+        return self._foot_s + self.params.l * math.sin(self._y[0] - self.params.gamma)
+
+    def _fall_reason(self) -> str:
+        p = self.params
+        if p.l * math.cos(self._y[0] - p.gamma) < p.min_hip_height:
+            return "hip_height"
+        if max(abs(self._y[0]), abs(self._y[1])) > p.max_leg_angle:
+            return "leg_angle"
+        return ""
+
+    def _info(self) -> dict[str, Any]:
+        p = self.params
+        hip = hip_kinematics(self._y, p)
+        e_s = np.array([math.cos(p.gamma), -math.sin(p.gamma)])
+        foot = self._foot_s * e_s
+        return {
+            "stance": self._stance,
+            "time": float(self._time),
+            "steps": int(self._steps),
+            "impacts": int(self._last_impacts),
+            "distance": float(self._hip_s() - self._hip_s0),
+            "hip_position": foot + hip["position"],
+            "hip_velocity": hip["velocity"],
+            "hip_position_slope": np.array([self._foot_s, 0.0]) + hip["position_slope"],
+            "hip_velocity_slope": hip["velocity_slope"],
+            "hip_height": float(hip["position_slope"][1]),
+            "stance_foot": foot,
+            "stance_foot_s": float(self._foot_s),
+            "state_stance_swing": self._y.copy(),
+            "state_left_right": stance_swing_to_left_right(self._y, self._stance),
+            "fall": self._fall,
+        }
+
+    def _parse_action(self, action: Any) -> float:
+        if isinstance(action, (str, bytes)) or action is None:
+            raise TypeError(f"action must be numeric, got {type(action).__name__}")
+        try:
+            a = np.asarray(action, dtype=np.float64)
+        except (TypeError, ValueError) as e:
+            raise TypeError(f"action must be numeric, got {action!r}") from e
+        if a.shape not in ((), (1,)):
+            raise ValueError(f"action must have shape (1,) (one hip torque), got shape {a.shape}")
+        value = float(a.reshape(()))
+        if not math.isfinite(value):
+            raise ValueError(f"action must be finite, got {value}")
+        high = float(self.action_space.high[0])
+        value = min(max(value, -high), high)  # saturate, as the motor would
+        return value * self.params.max_torque if self.normalized_actions else value
+
+    # -- Gymnasium API ---------------------------------------------------------------------
+
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[np.ndarray, dict[str, Any]]:
+        """Reset the walker (see the class docstring for ``options``).
+
+        Args:
+            seed: seed of the environment's random number generator.
+            options: optional dict with ``"state"`` (`4`, env coordinates) and ``"stance"``.
+
+        Returns:
+            ``(observation, info)``, observation `4`.
+        """
+        super().reset(seed=seed)
+        options = {} if options is None else dict(options)
+        unknown = set(options) - {"state", "stance"}
+        if unknown:
+            raise ValueError(f"unknown reset options {sorted(unknown)}; allowed: 'state', 'stance'")
+        stance = options.get("stance", "left")
+        _check_stance(stance)
+        # 1. The state in the env's coordinates: given, or sampled from the initial distribution.
+        if options.get("state") is not None:
+            x = np.array(options["state"], dtype=np.float64)
+            if x.shape != (4,) or not np.all(np.isfinite(x)):
+                raise ValueError(f"options['state'] must be 4 finite numbers, got {options['state']!r}")
+        else:
+            x = self.initial_mean + self._initial_chol @ self.np_random.standard_normal(4)
+        y = x if self.coordinates == "stance_swing" else left_right_to_stance_swing(x, stance)
+        # 2. Reject a swing foot that is already below the slope ahead of the stance foot.
+        p = self.params
+        if max(heel_strike_guard(y, p), y[1] - y[0] + p.alpha_min) < 0:
+            raise ValueError(
+                "the swing foot is below the slope ahead of the stance foot in the initial state "
+                f"{x}; place it above the slope or behind the stance foot"
+            )
+        self._y = np.array(y, dtype=np.float64)
+        self._stance = stance
+        self._foot_s = 0.0
+        self._hip_s0 = self._hip_s()
+        self._time = 0.0
+        self._steps = 0
+        self._elapsed = 0
+        self._last_impacts = 0
+        self._fall = ""
+        return self._observation(), self._info()
+
+    def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+        """Apply a hip torque for one control period ``dt``.
+
+        Args:
+            action: `1` hip torque (clipped to the action space).
+
+        Returns:
+            ``(observation, reward, terminated, truncated, info)``, observation `4`.
+        """
+        u = self._parse_action(action)
+        # 1. The torque on the swing leg at the start of the period (B u in observation coordinates).
+        u_swing = u if (self.coordinates == "stance_swing" or self._stance == "left") else -u
+        hip_s_before = self._hip_s()
+        res = simulate(
+            self._y,
+            self.dt,
+            u_swing,
+            self.params,
+            t0=self._time,
+            torque_follows_swing=self.coordinates == "stance_swing",
+            max_impacts=self.max_impacts_per_step + 1,
+            rtol=self.rtol,
+            atol=self.atol,
+        )
+        # 2. Book-keeping of the strikes: stance foot moves to the old swing foot.
+        for imp in res.impacts:
+            self._foot_s += imp.step_length
+            self._stance = "right" if self._stance == "left" else "left"
+        self._y = res.state
+        self._time = res.t
+        self._steps += len(res.impacts)
+        self._last_impacts = len(res.impacts)
+        self._elapsed += 1
+        # 3. Fall test on the final state.
+        self._fall = "impacts" if len(res.impacts) > self.max_impacts_per_step else self._fall_reason()
+        terminated = bool(self._fall)
+        truncated = bool(
+            not terminated
+            and self.max_episode_steps is not None
+            and self._elapsed >= self.max_episode_steps
+        )
+        reward = float(self._hip_s() - hip_s_before)
+        return self._observation(), reward, terminated, truncated, self._info()
+
+    def render(self) -> np.ndarray | None:  # type: ignore[override]
+        """Draw the walker (``render_mode="rgb_array"``).
+
+        Returns:
+            `H x W x 3` uint8 image, or None without a render mode.
+        """
+        if self.render_mode is None:
+            return None
+        if self._renderer is None:
+            from walkers.rendering import CompassGaitRenderer
+
+            self._renderer = CompassGaitRenderer(self.params, *self.render_size)
+        return self._renderer.draw(
+            self._y, self._stance, self._foot_s, time=self._time, steps=self._steps
+        )
+
+    def close(self) -> None:
+        """Release the renderer (safe to call more than once)."""
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
+
+
+def collect_rollout(
+    env: CompassGaitEnv,
+    policy: Callable[[np.ndarray], Any] | None = None,
+    steps: int = 200,
+    *,
+    seed: int | None = None,
+    options: dict[str, Any] | None = None,
+    stop_on_termination: bool = True,
+) -> dict[str, np.ndarray]:
+    """Run one episode and stack what is needed for plots and :func:`log_compass_gait_rollout`.
+
+    Args:
+        env: the environment (its coordinates are used for ``states``).
+        policy: ``observation `4` -> action``; None applies zero torque.
+        steps: maximum number of control periods.
+        seed: reset seed.
+        options: reset options.
+        stop_on_termination: stop at ``terminated`` or ``truncated``.
+
+    Returns:
+        Dict with ``times`` `T`, ``states`` `T x 4` (env coordinates), ``states_stance_swing``
+        `T x 4`, ``stance`` `T` (str), ``stance_foot`` `T x 2`, ``stance_foot_s`` `T`,
+        ``actions`` `T-1 x 1`, ``rewards`` `T-1`, ``steps`` `T` (heel strikes so far) and
+        ``terminated`` (bool), with ``T - 1`` the number of control periods run.
+    """
+    obs, info = env.reset(seed=seed, options=options)
+    rec: dict[str, list[Any]] = {k: [] for k in ("times", "states", "ss", "stance", "foot", "fs", "steps")}
+    actions, rewards = [], []
+
+    def push(o: np.ndarray, i: dict[str, Any]) -> None:
+        rec["times"].append(i["time"])
+        rec["states"].append(o)
+        rec["ss"].append(i["state_stance_swing"])
+        rec["stance"].append(i["stance"])
+        rec["foot"].append(i["stance_foot"])
+        rec["fs"].append(i["stance_foot_s"])
+        rec["steps"].append(i["steps"])
+
+    push(obs, info)
+    terminated = False
+    for _ in range(steps):
+        a = np.zeros(1) if policy is None else np.asarray(policy(obs), dtype=np.float64).reshape(1)
+        obs, r, terminated, truncated, info = env.step(a)
+        actions.append(a)
+        rewards.append(r)
+        push(obs, info)
+        if stop_on_termination and (terminated or truncated):
+            break
+    return {
+        "times": np.array(rec["times"]),
+        "states": np.array(rec["states"]),
+        "states_stance_swing": np.array(rec["ss"]),
+        "stance": np.array(rec["stance"]),
+        "stance_foot": np.array(rec["foot"]),
+        "stance_foot_s": np.array(rec["fs"]),
+        "steps": np.array(rec["steps"]),
+        "actions": np.array(actions).reshape(-1, 1),
+        "rewards": np.array(rewards),
+        "terminated": np.array(terminated),
+    }
+
+
+ENV_ID = "walkers/CompassGait-v0"
+if ENV_ID not in gymnasium.registry:
+    gymnasium.register(id=ENV_ID, entry_point="walkers.compass_gait:CompassGaitEnv")
