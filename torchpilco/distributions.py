@@ -221,12 +221,13 @@ class Prediction:
 
 
 def _psd_sqrt(cov: Tensor) -> Tensor:
-    """A matrix square root ``L`` with ``L L^T = cov`` that tolerates singular ``cov``."""
-    try:
-        jitter = 1e-12 if cov.dtype == torch.float64 else 1e-6
-        eye = torch.eye(cov.shape[-1], dtype=cov.dtype, device=cov.device)
-        scale = cov.diagonal(dim1=-2, dim2=-1).mean(-1, keepdim=True).unsqueeze(-1).clamp_min(1e-30)
-        return torch.linalg.cholesky(cov + jitter * scale * eye)
-    except RuntimeError:
-        evals, evecs = torch.linalg.eigh(0.5 * (cov + cov.mT))
-        return evecs * evals.clamp_min(0).sqrt().unsqueeze(-2)
+    """A matrix square root ``L`` with ``L L^T = cov`` that tolerates singular ``cov``.
+
+    Cholesky where it succeeds; otherwise the symmetric eigen-decomposition with
+    negative round-off eigenvalues clipped (exact for singular ``cov``).
+    """
+    L, info = torch.linalg.cholesky_ex(cov)
+    if not (info > 0).any():
+        return L
+    evals, evecs = torch.linalg.eigh(0.5 * (cov + cov.mT))
+    return evecs * evals.clamp_min(0).sqrt().unsqueeze(-2)
