@@ -38,7 +38,7 @@ nav:
   - Shape conventions: shapes.md
   - Architecture: architecture.md
   # every notebooks/NN_*.ipynb, in file-name order (docs/hooks.py)
-  - Tutorials: glob:tutorials/*.ipynb
+  - Tutorials: glob:notebooks/*.ipynb
   # the walker pages that exist, compass gait first (docs/hooks.py)
   - Walkers:
       - glob:walkers/compass_gait.md
@@ -52,6 +52,8 @@ nav:
       - glob:api/policies.md
       - glob:api/costs.md
       - glob:api/features.md
+      - glob:api/pilco.md
+      - glob:api/logging.md
       - glob:api/testing.md
       - glob:api/walkers.md
 

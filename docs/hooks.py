@@ -1,7 +1,7 @@
 """MkDocs hooks of the torchpilco site (loaded by ``hooks:`` in ``mkdocs.yml``).
 
 1. Tutorials: every ``notebooks/*.ipynb`` beside ``mkdocs.yml`` becomes a page
-   ``tutorials/<name>.ipynb`` of the site. The notebooks stay where they are (no
+   ``notebooks/<name>.ipynb`` of the site. The notebooks stay where they are (no
    copy, no symlink); mkdocs-jupyter renders them without executing them.
 2. Optional navigation: a nav entry whose value is a string, or a list of strings,
    starting with ``glob:`` is replaced by the site files that match the pattern
@@ -25,7 +25,6 @@ from mkdocs.plugins import event_priority
 from mkdocs.structure.files import File, Files
 
 NOTEBOOK_DIR = "notebooks"  # relative to the folder of mkdocs.yml
-TUTORIAL_URI = "tutorials"  # where the notebooks appear in the site
 GLOB = "glob:"
 
 _ROLE = re.compile(
@@ -45,12 +44,14 @@ def _project_root(config: Any) -> Path:
 @event_priority(50)  # before mkdocs-jupyter's on_files wraps the notebooks as pages
 def on_files(files: Files, config: Any) -> Files:
     """Add the notebooks as tutorial pages, then expand the ``glob:`` nav entries."""
-    # 1. the notebooks, as generated files backed by the real .ipynb
-    nb_dir = _project_root(config) / NOTEBOOK_DIR
+    # 1. the notebooks, as files of the project root: `notebooks/<name>.ipynb` in the
+    #    site too (not File.generated: mkdocs-jupyter's wrapper needs a real src_dir)
+    root = _project_root(config)
+    nb_dir = root / NOTEBOOK_DIR
     for path in sorted(nb_dir.glob("*.ipynb")) if nb_dir.is_dir() else []:
-        uri = f"{TUTORIAL_URI}/{path.name}"
+        uri = f"{NOTEBOOK_DIR}/{path.name}"
         if files.get_file_from_path(uri) is None:
-            files.append(File.generated(config, uri, abs_src_path=str(path)))
+            files.append(File(uri, str(root), config.site_dir, config.use_directory_urls))
     # 2. the nav (read from the config after this event, by get_navigation)
     if config.nav is not None:
         uris = sorted(f.src_uri for f in files if f.is_documentation_page() or _is_nb(f))

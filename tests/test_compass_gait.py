@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import math
-import warnings
 
 import gymnasium
 import numpy as np
@@ -26,6 +25,7 @@ from walkers.compass_gait import (
     impact_map,
     kinetic_energy,
     left_right_to_stance_swing,
+    mass_matrix,
     mechanical_energy,
     point_mass_kinematics,
     simulate,
@@ -133,8 +133,6 @@ def test_reset_with_state_and_stance_places_the_walker_exactly():
         ({"state": [0.0, np.nan, 0.0, 0.0]}, "4 finite numbers"),
         ({"stance": "middle"}, "stance must be"),
         ({"position": 1}, "unknown reset options"),
-        # swing foot 0.2 rad ahead and below the slope
-        ({"state": [0.1, -0.1, 0.0, 0.0]}, "below the slope"),
     ],
 )
 def test_reset_rejects_bad_options(options, match):
@@ -196,17 +194,25 @@ def test_out_of_range_torques_are_clipped():
     np.testing.assert_array_equal(env.step(10.0)[0], final_obs(env, 10.0))
 
 
-def test_torque_sign_convention_left_right():
-    """In left/right coordinates +u pushes the right leg forward in angle whatever the stance."""
-    x0 = np.array([-0.2, 0.25, 0.5, -0.3])
-    for stance in ("left", "right"):
-        env = CompassGaitEnv()
-        env.reset(options={"state": x0, "stance": stance})
-        free = env.step(np.zeros(1))[0]
-        env.reset(options={"state": x0, "stance": stance})
-        pushed = env.step(np.array([5.0]))[0]
-        assert pushed[3] - free[3] > 0.1  # dq_r
-        assert pushed[2] - free[2] < 0.0  # dq_l
+@pytest.mark.parametrize("coordinates", ["left_right", "stance_swing"])
+@pytest.mark.parametrize("stance", ["left", "right"])
+def test_torque_is_b_u_in_observation_coordinates(coordinates, stance):
+    """The torque enters as the generalised force B u = [-u, u] on the observed angles: in
+    left/right coordinates +u on the right leg whatever the stance, in stance/swing coordinates
+    +u on the swing leg. Checked from the velocity change of a very short period,
+    M dv / dt ~ B u."""
+    y0 = np.array([-0.2, 0.25, 0.0, 0.0])  # stance/swing
+    x0 = stance_swing_to_left_right(y0, stance) if coordinates == "left_right" else y0
+    dt, u = 1e-5, 5.0
+    env = CompassGaitEnv(dt=dt, coordinates=coordinates, rtol=1e-12, atol=1e-14)
+    env.reset(options={"state": x0, "stance": stance})
+    free = env.step(np.zeros(1))[0]
+    env.reset(options={"state": x0, "stance": stance})
+    pushed = env.step(np.array([u]))[0]
+    perm = [1, 0] if (coordinates == "left_right" and stance == "right") else [0, 1]
+    m_obs = mass_matrix(y0, CompassGaitParams())[np.ix_(perm, perm)]
+    force = m_obs @ (pushed[2:] - free[2:]) / dt
+    np.testing.assert_allclose(force, [-u, u], rtol=1e-3)
 
 
 def test_coordinates_agree_without_torque():
@@ -264,7 +270,7 @@ def test_uphill_walker_without_torque_falls_backwards():
 def test_fall_conditions():
     p = CompassGaitParams()
     env = CompassGaitEnv(p, coordinates="stance_swing")
-    env.reset(options={"state": [0.9, -0.2, 0.0, 0.0]})
+    env.reset(options={"state": [0.9, 1.1, 0.0, 0.0]})
     _, _, term, _, info = env.step(np.zeros(1))
     assert term and info["fall"] == "hip_height"
     env.reset(options={"state": [0.0, 1.6, 0.0, 3.0]})
@@ -372,6 +378,7 @@ def test_impact_conserves_angular_momentum(gamma):
     h_pre = angular_momentum(pre, p, point=contact)
     h_post = angular_momentum(post, p)
     np.testing.assert_allclose(h_post, h_pre, rtol=1e-12, atol=1e-12)
+
     # 3. Trailing leg (old stance, new swing) about the hip.
     def trailing(r, v, j):
         d = r[:, j] - r[:, 1]
@@ -381,6 +388,32 @@ def test_impact_conserves_angular_momentum(gamma):
     # 4. The collision is inelastic: kinetic energy is lost, angles are swapped.
     assert np.all(kinetic_energy(post, p) < kinetic_energy(pre, p))
     np.testing.assert_array_equal(post[:, :2], pre[:, [1, 0]])
+
+
+def test_contact_near_mid_stance_is_ignored():
+    """The guard crossing downwards with the swing foot only 0.01 rad ahead (< alpha_min) is
+    not a strike; the foot is assumed to clear the ground and no strike follows until the
+    guard is positive again. With alpha_min = 0 the same crossing is a (tiny) step."""
+    p = CompassGaitParams()
+    g = p.gamma
+    y0 = np.array([g + 0.0049, g - 0.0051, 1.0, 0.0])  # guard +2e-4, decreasing at 1 rad/s
+    res = simulate(y0, 0.05, 0.0, p)
+    assert res.impacts == []
+    assert res.state[1] - res.state[0] < -p.alpha_min  # the foot is ahead by now
+    res0 = simulate(y0, 0.05, 0.0, CompassGaitParams(alpha_min=0.0))
+    assert len(res0.impacts) == 1
+    assert res0.impacts[0].t == pytest.approx(2e-4, rel=0.05)
+    assert res0.impacts[0].step_length == pytest.approx(0.0102, rel=0.05)
+
+
+def test_state_on_the_guard_strikes_immediately():
+    rng = np.random.default_rng(7)
+    p = CompassGaitParams()
+    pre = _pre_impact_states(rng, p, 1)[0]
+    pre[3] = -pre[2] + 0.5  # guard decreasing
+    res = simulate(pre, 0.01, 0.0, p)
+    assert res.impacts[0].t == 0.0
+    np.testing.assert_array_equal(res.impacts[0].post, impact_map(pre, p))
 
 
 # -- the passive gait -----------------------------------------------------------------------
@@ -433,7 +466,9 @@ def test_passive_walker_in_the_environment(fixed_point):
     assert stances[-1] == ("left" if n % 2 == 0 else "right")
     assert info["stance_foot_s"] == pytest.approx(n * fixed_point.step_length, rel=1e-6)
     assert info["distance"] > 0.5 * n * fixed_point.step_length
-    assert info["hip_position"][1] < 0  # downhill
+    # downhill: the stance foot is lower than the start
+    assert info["stance_foot"][1] == pytest.approx(-info["stance_foot_s"] * math.sin(PASSIVE.gamma))
+    assert info["stance_foot"][1] < -0.3
 
 
 def test_several_impacts_in_one_control_period():
@@ -491,7 +526,9 @@ def test_render_rgb_array():
     env.close()
     env.close()
     assert CompassGaitEnv().render() is None
-    frame = render_compass_gait(PAPER_INITIAL_MEAN, "left", coordinates="left_right", width=64, height=48)
+    frame = render_compass_gait(
+        PAPER_INITIAL_MEAN, "left", coordinates="left_right", width=64, height=48
+    )
     assert frame.shape == (48, 64, 3)
 
 
@@ -509,15 +546,23 @@ def test_rollout_strip_and_rerun_recording(tmp_path):
     np.testing.assert_allclose(geo["stance_foot"] @ normal, 0.0, atol=1e-12)
     path = tmp_path / "compass_gait.rrd"
     log_compass_gait_rollout(
-        path, ro["states"], ro["stance"], ro["times"], params=PASSIVE,
-        stance_foot_s=ro["stance_foot_s"], actions=ro["actions"],
+        path,
+        ro["states"],
+        ro["stance"],
+        ro["times"],
+        params=PASSIVE,
+        stance_foot_s=ro["stance_foot_s"],
+        actions=ro["actions"],
     )
     assert path.stat().st_size > 1000
     # logging into an existing stream, stance feet reconstructed from the switches
     path2 = tmp_path / "stream.rrd"
     rec = rr.RecordingStream("test_compass_gait")
     rec.save(path2)
-    assert log_compass_gait_rollout(rec, ro["states"], ro["stance"], ro["times"], params=PASSIVE) is rec
+    assert (
+        log_compass_gait_rollout(rec, ro["states"], ro["stance"], ro["times"], params=PASSIVE)
+        is rec
+    )
     rec.flush()
     rec.disconnect()
     assert path2.stat().st_size > 1000

@@ -73,8 +73,8 @@ def test_site_builds_strict(mkdocs_available, tmp_path):
         assert _page(site, uri).is_file(), uri
     # every notebook is a tutorial page, listed in the navigation
     for nb in sorted((ROOT / "notebooks").glob("*.ipynb")):
-        assert _page(site, f"tutorials/{nb.name}").is_file(), nb.name
-        assert _url(f"tutorials/{nb.name}") in home, f"{nb.name} is not in the navigation"
+        assert _page(site, f"notebooks/{nb.name}").is_file(), nb.name
+        assert _url(f"notebooks/{nb.name}") in home, f"{nb.name} is not in the navigation"
     # every page of docs/walkers and docs/api is in the navigation
     for md in sorted((ROOT / "docs").glob("*/*.md")):
         uri = md.relative_to(ROOT / "docs").as_posix()
@@ -103,13 +103,13 @@ def test_tutorial_and_optional_pages(mkdocs_available, tmp_path):
 
     site = tmp_path / "site"
     _assert_built(_build(project, site))
-    page = _page(site, "tutorials/99_smoke_tutorial.ipynb").read_text(encoding="utf-8")
+    page = _page(site, "notebooks/99_smoke_tutorial.ipynb").read_text(encoding="utf-8")
     assert "<title>A smoke tutorial" in page  # the title comes from the notebook's H1
     home = _page(site, "index.md").read_text(encoding="utf-8")
-    assert "tutorials/99_smoke_tutorial/" in home
+    assert "notebooks/99_smoke_tutorial/" in home
     assert "walkers/zz_test_walker/" in home
     # the notebook itself is offered for download beside its page
-    assert (site / "tutorials" / "99_smoke_tutorial" / "99_smoke_tutorial.ipynb").is_file()
+    assert (site / "notebooks" / "99_smoke_tutorial" / "99_smoke_tutorial.ipynb").is_file()
 
 
 def _load_hooks():
@@ -124,17 +124,17 @@ def _load_hooks():
 def test_nav_globs():
     """``glob:`` entries expand in order, each file once; empty sections disappear."""
     hooks = _load_hooks()
-    uris = ["index.md", "tutorials/02_b.ipynb", "tutorials/01_a.ipynb", "walkers/biped.md"]
+    uris = ["index.md", "notebooks/02_b.ipynb", "notebooks/01_a.ipynb", "walkers/biped.md"]
     nav = [
         {"Home": "index.md"},
-        {"Tutorials": "glob:tutorials/*.ipynb"},
+        {"Tutorials": "glob:notebooks/*.ipynb"},
         {"Walkers": ["glob:walkers/compass_gait.md", "glob:walkers/biped.md", "glob:walkers/*"]},
         {"Empty": "glob:nothing/*.md"},
         {"API": ["api/index.md", "glob:api/costs.md"]},
     ]
     assert hooks._expand(nav, sorted(uris)) == [
         {"Home": "index.md"},
-        {"Tutorials": ["tutorials/01_a.ipynb", "tutorials/02_b.ipynb"]},
+        {"Tutorials": ["notebooks/01_a.ipynb", "notebooks/02_b.ipynb"]},
         {"Walkers": ["walkers/biped.md"]},
         {"API": ["api/index.md"]},
     ]

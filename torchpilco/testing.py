@@ -215,7 +215,7 @@ class PropagatorTestCase:
             cache = make_toy_model(
                 self.num_data, self.input_dim, self.output_dim, device=device, seed=1
             )
-            setattr(self.__class__, "_model_cache", cache)
+            type(self)._model_cache = cache  # type: ignore[attr-defined]
         return cache
 
     def _input(self, device="cpu") -> Gaussian:

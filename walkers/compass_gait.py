@@ -50,6 +50,7 @@ __all__ = [
     "impact_map",
     "kinetic_energy",
     "left_right_to_stance_swing",
+    "mass_matrix",
     "mechanical_energy",
     "point_mass_kinematics",
     "poincare_map",
@@ -58,6 +59,7 @@ __all__ = [
     "stance_swing_to_left_right",
     "swing_dynamics",
     "swing_foot_clearance",
+    "swing_foot_position",
     "walker_geometry",
 ]
 
@@ -112,13 +114,21 @@ class CompassGaitParams:
                 raise ValueError(f"CompassGaitParams.{name} must be a finite number, got {value!r}")
         for name in ("l", "a", "b", "m", "m_h", "g", "max_torque"):
             if getattr(self, name) <= 0:
-                raise ValueError(f"CompassGaitParams.{name} must be positive, got {getattr(self, name)}")
+                raise ValueError(
+                    f"CompassGaitParams.{name} must be positive, got {getattr(self, name)}"
+                )
         if abs(self.a + self.b - self.l) > 1e-9 * self.l:
-            raise ValueError(f"CompassGaitParams needs a + b == l, got a={self.a}, b={self.b}, l={self.l}")
+            raise ValueError(
+                f"CompassGaitParams needs a + b == l, got a={self.a}, b={self.b}, l={self.l}"
+            )
         if not 0.0 <= self.alpha_min < 0.5:
-            raise ValueError(f"CompassGaitParams.alpha_min must be in [0, 0.5), got {self.alpha_min}")
+            raise ValueError(
+                f"CompassGaitParams.alpha_min must be in [0, 0.5), got {self.alpha_min}"
+            )
         if not abs(self.gamma) < 0.5:
-            raise ValueError(f"CompassGaitParams.gamma must satisfy |gamma| < 0.5 rad, got {self.gamma}")
+            raise ValueError(
+                f"CompassGaitParams.gamma must satisfy |gamma| < 0.5 rad, got {self.gamma}"
+            )
         if not 0.0 <= self.min_hip_height < self.l:
             raise ValueError(
                 f"CompassGaitParams.min_hip_height must be in [0, l), got {self.min_hip_height}"
@@ -139,6 +149,26 @@ def _as_state(state: Any, name: str = "state") -> np.ndarray:
     if y.ndim == 0 or y.shape[-1] != 4:
         raise ValueError(f"{name} must have a last dimension of size 4, got shape {y.shape}")
     return y
+
+
+def mass_matrix(state: Any, params: CompassGaitParams) -> np.ndarray:
+    """Mass matrix ``M(q)`` of the swing phase (math.md Sec. 8).
+
+    Args:
+        state: `... x 4` (or `... x 2` angles) stance/swing state.
+        params: walker parameters.
+
+    Returns:
+        `... x 2 x 2` symmetric positive definite matrix.
+    """
+    q = np.asarray(state, dtype=np.float64)
+    if q.ndim == 0 or q.shape[-1] not in (2, 4):
+        raise ValueError(f"state must have a last dimension of size 2 or 4, got shape {q.shape}")
+    p = params
+    m11 = np.full(q.shape[:-1], (p.m_h + p.m) * p.l**2 + p.m * p.a**2)
+    m12 = -p.m * p.l * p.b * np.cos(q[..., 1] - q[..., 0])
+    m22 = np.full(q.shape[:-1], p.m * p.b**2)
+    return np.stack([np.stack([m11, m12], -1), np.stack([m12, m22], -1)], -2)
 
 
 def swing_dynamics(state: Any, u: Any, params: CompassGaitParams) -> np.ndarray:
@@ -226,23 +256,41 @@ def swing_foot_clearance(state: Any, params: CompassGaitParams) -> np.ndarray:
     return params.l * (np.cos(y[..., 0] - params.gamma) - np.cos(y[..., 1] - params.gamma))
 
 
-def _contact_function(params: CompassGaitParams) -> Callable[[float, np.ndarray, float], float]:
-    """Event function ``max(guard, alpha + alpha_min)``, ``alpha = th_sw - th_st``.
+def _guard_events(params: CompassGaitParams) -> tuple[Callable[..., float], Callable[..., float]]:
+    """Terminal ``solve_ivp`` events on the guard ``2 gamma - th_st - th_sw``.
 
-    It is continuous and crosses zero from above exactly when the guard is non-positive while
-    the swing foot is at least ``alpha_min`` ahead: the heel strike of math.md Sec. 8. If the
-    swing foot is already below the slope when it passes ``alpha = -alpha_min`` (it scuffed
-    the ground at mid-stance, where contacts are ignored), the strike happens there.
+    Returns:
+        ``(down, up)``: ``down`` fires when the guard crosses zero from above (a heel strike if
+        the swing foot is then at least ``alpha_min`` ahead, otherwise an ignored contact near
+        mid-stance or behind the stance foot); ``up`` fires when it crosses from below and
+        re-arms ``down`` after an ignored contact.
     """
     two_gamma = 2.0 * params.gamma
-    alpha_min = params.alpha_min
 
-    def contact(t: float, y: np.ndarray, u: float) -> float:
-        return max(two_gamma - y[0] - y[1], y[1] - y[0] + alpha_min)
+    def down(t: float, y: np.ndarray, u: float) -> float:
+        return two_gamma - y[0] - y[1]
 
-    contact.terminal = True  # type: ignore[attr-defined]
-    contact.direction = -1.0  # type: ignore[attr-defined]
-    return contact
+    def up(t: float, y: np.ndarray, u: float) -> float:
+        return two_gamma - y[0] - y[1]
+
+    down.terminal, down.direction = True, -1.0  # type: ignore[attr-defined]
+    up.terminal, up.direction = True, 1.0  # type: ignore[attr-defined]
+    return down, up
+
+
+_GUARD_ZERO = 1e-12
+
+
+def _is_strike(y: np.ndarray, params: CompassGaitParams) -> bool:
+    """Guard crossing downwards with the swing foot at least ``alpha_min`` ahead."""
+    return bool(y[1] - y[0] < -params.alpha_min)
+
+
+def _armed(y: np.ndarray, params: CompassGaitParams) -> bool:
+    """Whether the next guard crossing can be a downward one (the guard is positive, or zero
+    and increasing)."""
+    g = 2.0 * params.gamma - y[0] - y[1]
+    return bool(g > _GUARD_ZERO or (abs(g) <= _GUARD_ZERO and -(y[2] + y[3]) > 0.0))
 
 
 def impact_map(state: Any, params: CompassGaitParams) -> np.ndarray:
@@ -353,7 +401,9 @@ def potential_energy(state: Any, params: CompassGaitParams) -> np.ndarray:
     """
     y = _as_state(state)
     p = params
-    return p.g * ((p.m_h * p.l + p.m * (p.a + p.l)) * np.cos(y[..., 0]) - p.m * p.b * np.cos(y[..., 1]))
+    return p.g * (
+        (p.m_h * p.l + p.m * (p.a + p.l)) * np.cos(y[..., 0]) - p.m * p.b * np.cos(y[..., 1])
+    )
 
 
 def mechanical_energy(state: Any, params: CompassGaitParams) -> np.ndarray:
@@ -536,10 +586,15 @@ def simulate(
 ) -> FlowResult:
     """Integrate the hybrid dynamics for ``duration`` seconds with a constant hip torque.
 
-    ``solve_ivp`` (DOP853) runs with a terminal event for the heel strike (see
-    :func:`_contact_function`); at each strike the impact map is applied and integration
-    restarts from the post-impact state, so any number of strikes inside the interval is
-    handled.
+    ``solve_ivp`` (DOP853) runs with a terminal event on the guard ``2 gamma - th_st - th_sw``
+    (math.md Sec. 8). A downward crossing with the swing foot at least ``alpha_min`` ahead
+    (``th_sw - th_st < -alpha_min``) is a heel strike: the impact map is applied and
+    integration restarts from the post-impact state, so any number of strikes inside the
+    interval is handled. Other downward crossings (the swing foot touching the slope behind
+    or within ``alpha_min`` of the stance foot) are ignored, the foot is assumed to clear the
+    ground, and the next strike needs the guard to become positive again first. Whether the
+    walker is "armed" follows from the state (the sign of the guard), so no hidden flag is
+    carried between calls.
 
     Args:
         state: `4` stance/swing state at ``t0``.
@@ -567,12 +622,30 @@ def simulate(
     if not (math.isfinite(duration) and duration >= 0):
         raise ValueError(f"duration must be finite and non-negative, got {duration}")
     rhs = _make_rhs(params)
-    events = [_contact_function(params)] if detect_impacts else None
+    down, up = _guard_events(params)
     t, t_end = float(t0), float(t0) + float(duration)
     u = float(u)
     impacts: list[Impact] = []
-    # 1. Integrate until the end of the interval, restarting after every heel strike.
+
+    def strike(t_s: float, pre: np.ndarray) -> np.ndarray:
+        g = params.gamma
+        step = params.l * (math.sin(pre[0] - g) - math.sin(pre[1] - g))
+        post = impact_map(pre, params)
+        impacts.append(Impact(t=t_s, pre=pre, post=post, step_length=step))
+        return post
+
+    # 1. A state exactly on the guard, moving down with the swing foot ahead, strikes now.
+    g0 = 2.0 * params.gamma - y[0] - y[1]
+    if detect_impacts and abs(g0) <= _GUARD_ZERO and -(y[2] + y[3]) < 0 and _is_strike(y, params):
+        y = strike(t, y)
+        if not torque_follows_swing:
+            u = -u
+    armed = _armed(y, params)
+    # 2. Integrate to the end of the interval, stopping at every guard crossing: a downward
+    #    crossing with the swing foot ahead is a heel strike (impact map, then restart); any
+    #    other downward crossing is ignored until the guard has become positive again.
     while t < t_end:
+        events = ([down] if armed else [up]) if detect_impacts else None
         sol = solve_ivp(
             rhs, (t, t_end), y, method="DOP853", events=events, args=(u,), rtol=rtol, atol=atol
         )
@@ -582,16 +655,19 @@ def simulate(
             y = sol.y[:, -1].copy()
             t = t_end
             break
-        # 2. A heel strike: map the state and swap the roles of the legs.
         t = float(sol.t_events[0][0])
-        pre = sol.y_events[0][0].copy()
-        post = impact_map(pre, params)
-        g = params.gamma
-        step = params.l * (math.sin(pre[0] - g) - math.sin(pre[1] - g))
-        impacts.append(Impact(t=t, pre=pre, post=post, step_length=step))
-        y = post
+        y = sol.y_events[0][0].copy()
+        if not armed:
+            armed = True
+            continue
+        if not _is_strike(y, params):
+            armed = False
+            continue
+        # 3. A heel strike: map the state and swap the roles of the legs.
+        y = strike(t, y)
         if not torque_follows_swing:
             u = -u
+        armed = _armed(y, params)
         if max_impacts is not None and len(impacts) >= max_impacts:
             return FlowResult(state=y, t=t, impacts=impacts, completed=t >= t_end)
     return FlowResult(state=y, t=t, impacts=impacts, completed=True)
@@ -687,9 +763,9 @@ def find_passive_fixed_point(
     g0 = np.asarray(guess, dtype=np.float64)
     z = np.array([g0[0], g0[2], g0[3]])
     jac = np.eye(3)
-    it = 0
+    iterations = 0
     # 1. Newton iterations with a central-difference Jacobian of P(z) - z.
-    for it in range(1, max_iter + 1):
+    for iterations in range(1, max_iter + 1):  # noqa: B007 (reported below)
         fz = f(z)
         jac = np.empty((3, 3))
         for j in range(3):
@@ -709,7 +785,7 @@ def find_passive_fixed_point(
         step_length=length,
         residual=float(np.max(np.abs(nxt - y))),
         eigenvalues=np.linalg.eigvals(jac),
-        iterations=it,
+        iterations=iterations,
     )
 
 
@@ -768,8 +844,9 @@ class CompassGaitEnv(gymnasium.Env):
 
     Reset: ``reset(seed=..., options={"state": x, "stance": "left"})`` places the walker at
     ``x`` (in the env's coordinates) with the given stance leg; without a state it samples
-    ``N(initial_mean, initial_cov)`` with the left leg in stance. A given state with the swing
-    foot below the slope ahead of the stance foot raises ValueError.
+    ``N(initial_mean, initial_cov)`` with the left leg in stance. Any finite state is accepted
+    (the swing foot may start below the slope, like the paper's initial state, where it is
+    0.03 m below the slope behind the stance foot: the foot is assumed to clear the ground).
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 20}
@@ -808,9 +885,13 @@ class CompassGaitEnv(gymnasium.Env):
         if max_episode_steps is not None and (
             not isinstance(max_episode_steps, int) or max_episode_steps < 1
         ):
-            raise ValueError(f"max_episode_steps must be a positive int or None, got {max_episode_steps!r}")
+            raise ValueError(
+                f"max_episode_steps must be a positive int or None, got {max_episode_steps!r}"
+            )
         if not isinstance(max_impacts_per_step, int) or max_impacts_per_step < 1:
-            raise ValueError(f"max_impacts_per_step must be a positive int, got {max_impacts_per_step!r}")
+            raise ValueError(
+                f"max_impacts_per_step must be a positive int, got {max_impacts_per_step!r}"
+            )
         self.params = params
         self.dt = float(dt)
         self.coordinates = coordinates
@@ -829,7 +910,9 @@ class CompassGaitEnv(gymnasium.Env):
             raise ValueError(f"initial_mean must be 4 finite numbers, got {mean!r}")
         cov = PAPER_INITIAL_VARIANCE * np.eye(4) if initial_cov is None else initial_cov
         self.initial_cov = np.array(cov, dtype=np.float64)
-        if self.initial_cov.shape != (4, 4) or not np.allclose(self.initial_cov, self.initial_cov.T):
+        if self.initial_cov.shape != (4, 4) or not np.allclose(
+            self.initial_cov, self.initial_cov.T
+        ):
             raise ValueError(f"initial_cov must be a symmetric 4 x 4 matrix, got {cov!r}")
         try:
             self._initial_chol = np.linalg.cholesky(self.initial_cov)
@@ -860,7 +943,11 @@ class CompassGaitEnv(gymnasium.Env):
     # -- helpers ---------------------------------------------------------------------------
 
     def _observation(self) -> np.ndarray:
-        x = self._y if self.coordinates == "stance_swing" else stance_swing_to_left_right(self._y, self._stance)
+        x = (
+            self._y
+            if self.coordinates == "stance_swing"
+            else stance_swing_to_left_right(self._y, self._stance)
+        )
         return np.clip(x, -self._obs_high, self._obs_high).astype(np.float64)
 
     def _hip_s(self) -> float:
@@ -909,7 +996,7 @@ class CompassGaitEnv(gymnasium.Env):
         value = float(a.reshape(()))
         if not math.isfinite(value):
             raise ValueError(f"action must be finite, got {value}")
-        high = float(self.action_space.high[0])
+        high = 1.0 if self.normalized_actions else self.params.max_torque
         value = min(max(value, -high), high)  # saturate, as the motor would
         return value * self.params.max_torque if self.normalized_actions else value
 
@@ -938,17 +1025,12 @@ class CompassGaitEnv(gymnasium.Env):
         if options.get("state") is not None:
             x = np.array(options["state"], dtype=np.float64)
             if x.shape != (4,) or not np.all(np.isfinite(x)):
-                raise ValueError(f"options['state'] must be 4 finite numbers, got {options['state']!r}")
+                raise ValueError(
+                    f"options['state'] must be 4 finite numbers, got {options['state']!r}"
+                )
         else:
             x = self.initial_mean + self._initial_chol @ self.np_random.standard_normal(4)
         y = x if self.coordinates == "stance_swing" else left_right_to_stance_swing(x, stance)
-        # 2. Reject a swing foot that is already below the slope ahead of the stance foot.
-        p = self.params
-        if max(heel_strike_guard(y, p), y[1] - y[0] + p.alpha_min) < 0:
-            raise ValueError(
-                "the swing foot is below the slope ahead of the stance foot in the initial state "
-                f"{x}; place it above the slope or behind the stance foot"
-            )
         self._y = np.array(y, dtype=np.float64)
         self._stance = stance
         self._foot_s = 0.0
@@ -994,7 +1076,9 @@ class CompassGaitEnv(gymnasium.Env):
         self._last_impacts = len(res.impacts)
         self._elapsed += 1
         # 3. Fall test on the final state.
-        self._fall = "impacts" if len(res.impacts) > self.max_impacts_per_step else self._fall_reason()
+        self._fall = (
+            "impacts" if len(res.impacts) > self.max_impacts_per_step else self._fall_reason()
+        )
         terminated = bool(self._fall)
         truncated = bool(
             not terminated
@@ -1053,7 +1137,9 @@ def collect_rollout(
         ``terminated`` (bool), with ``T - 1`` the number of control periods run.
     """
     obs, info = env.reset(seed=seed, options=options)
-    rec: dict[str, list[Any]] = {k: [] for k in ("times", "states", "ss", "stance", "foot", "fs", "steps")}
+    rec: dict[str, list[Any]] = {
+        k: [] for k in ("times", "states", "ss", "stance", "foot", "fs", "steps")
+    }
     actions, rewards = [], []
 
     def push(o: np.ndarray, i: dict[str, Any]) -> None:

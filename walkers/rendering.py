@@ -41,7 +41,11 @@ class CompassGaitRenderer:
     """
 
     def __init__(
-        self, params: CompassGaitParams, width: int = 480, height: int = 360, view_width: float = 3.0
+        self,
+        params: CompassGaitParams,
+        width: int = 480,
+        height: int = 360,
+        view_width: float = 3.0,
     ) -> None:
         from matplotlib.backends.backend_agg import FigureCanvasAgg
         from matplotlib.figure import Figure
@@ -335,13 +339,19 @@ def log_compass_gait_rollout(
         rec.set_time("time", duration=float(t[k]))
         rec.log(
             f"{entity}/world/left_leg",
-            rr.LineStrips2D([np.stack([hip[k], lf[k]]) * flip], colors=[_RGB8["left"]], radii=[0.02]),
+            rr.LineStrips2D(
+                [np.stack([hip[k], lf[k]]) * flip], colors=[_RGB8["left"]], radii=[0.02]
+            ),
         )
         rec.log(
             f"{entity}/world/right_leg",
-            rr.LineStrips2D([np.stack([hip[k], rf[k]]) * flip], colors=[_RGB8["right"]], radii=[0.02]),
+            rr.LineStrips2D(
+                [np.stack([hip[k], rf[k]]) * flip], colors=[_RGB8["right"]], radii=[0.02]
+            ),
         )
-        rec.log(f"{entity}/world/hip", rr.Points2D([hip[k] * flip], colors=[_RGB8["hip"]], radii=[0.05]))
+        rec.log(
+            f"{entity}/world/hip", rr.Points2D([hip[k] * flip], colors=[_RGB8["hip"]], radii=[0.05])
+        )
         for j, name in enumerate(names):
             rec.log(f"{entity}/state/{name}", rr.Scalars([x[k, j]]))
         rec.log(f"{entity}/hip/height", rr.Scalars([kin["position_slope"][k, 1]]))

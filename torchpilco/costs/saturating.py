@@ -324,7 +324,7 @@ class QuadraticCost(_QuadraticFormCost):
         WS = W @ S
         Wr = r @ W
         mean = WS.diagonal(dim1=-2, dim2=-1).sum(-1) + (Wr * r).sum(-1)
-        var = 2 * (WS * WS.mT).sum((-2, -1)) + 4 * ((Wr.unsqueeze(-2) @ S) * Wr).sum((-2, -1))
+        var = 2 * (WS * WS.mT).sum((-2, -1)) + 4 * ((Wr.unsqueeze(-2) @ S).squeeze(-2) * Wr).sum(-1)
         return ExpectedCost(mean, var.clamp_min(0.0))
 
 

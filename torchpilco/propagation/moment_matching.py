@@ -58,8 +58,9 @@ def mean_moments(
     # 1. B_a = sl S sl + I (symmetric PD): (S + Lambda)^-1 = sl B^-1 sl, |S Lambda^-1 + I| = |B|
     B = sl.unsqueeze(-1) * S * sl.unsqueeze(-2) + eye
     LB = torch.linalg.cholesky(B)
+    Bi = torch.cholesky_inverse(LB)  # E x D x D: small, cheaper than solves against n columns
     V = nu.unsqueeze(0) * sl.unsqueeze(1)  # E x n x D
-    W = torch.cholesky_solve(V.mT, LB)  # E x D x n, B^-1 v_i
+    W = Bi @ V.mT  # E x D x n, B^-1 v_i
     quad = (V * W.mT).sum(-1)  # E x n
     logdet = 2 * LB.diagonal(dim1=-2, dim2=-1).log().sum(-1)
     # 2. q_ai and mu_a = beta_a^T q_a
@@ -198,11 +199,12 @@ class PairMoments(torch.autograd.Function):
             a, b = a_all[start : start + K], b_all[start : start + K]
             log_q, aux = _pair_log_q(m, S, X, iL, alpha2, a, b)
             # 1. P_ij = dL/dlog Q_ij = Q_ij (G_ab beta_ai beta_bj + delta_ab gtr_a iK_a,ij)
-            Wt = G[a, b][:, None, None] * beta[a].unsqueeze(-1) * beta[b].unsqueeze(-2)
-            diag = a == b
-            if diag.any():
-                Wt[diag] = Wt[diag] + gtr[a[diag]][:, None, None] * iK[a[diag]]
-            P = log_q.exp_().mul_(Wt)
+            Q = log_q.exp_()
+            P = Q * (G[a, b].unsqueeze(-1) * beta[a]).unsqueeze(-1)
+            P.mul_(beta[b].unsqueeze(-2))
+            d = (a == b).nonzero().flatten()
+            if d.numel():
+                P[d] += Q[d] * (gtr[a[d]][:, None, None] * iK[a[d]])
             nu, lam, s, Ci, T = aux["nu"], aux["lam"], aux["s"], aux["Ci"], aux["T"]
             iLa, iLb = aux["iLa"], aux["iLb"]
             r = P.sum(-1)  # K x n, row sums

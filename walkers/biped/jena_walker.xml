@@ -232,6 +232,32 @@
     </spatial>
   </tendon>
 
+  <sensor>
+    <!-- the 23-D observation: body velocity, then positions of body and leg points -->
+    <framelinvel name="body_vel" objtype="site" objname="body"/>
+    <framepos name="body_pos" objtype="site" objname="body"/>
+    <framepos name="left_hip_pos" objtype="site" objname="left_hip"/>
+    <framepos name="left_knee_pos" objtype="site" objname="left_knee"/>
+    <framepos name="left_ankle_pos" objtype="site" objname="left_ankle"/>
+    <framepos name="left_heel_pos" objtype="site" objname="left_heel"/>
+    <framepos name="left_ball_pos" objtype="site" objname="left_ball"/>
+    <framepos name="right_hip_pos" objtype="site" objname="right_hip"/>
+    <framepos name="right_knee_pos" objtype="site" objname="right_knee"/>
+    <framepos name="right_ankle_pos" objtype="site" objname="right_ankle"/>
+    <framepos name="right_heel_pos" objtype="site" objname="right_heel"/>
+    <framepos name="right_ball_pos" objtype="site" objname="right_ball"/>
+    <!-- foot contacts (flight phases) and contacts that count as a fall -->
+    <contact name="left_heel_contact" geom1="left_heel" geom2="floor" num="1" data="found"/>
+    <contact name="left_ball_contact" geom1="left_ball" geom2="floor" num="1" data="found"/>
+    <contact name="right_heel_contact" geom1="right_heel" geom2="floor" num="1" data="found"/>
+    <contact name="right_ball_contact" geom1="right_ball" geom2="floor" num="1" data="found"/>
+    <contact name="trunk_contact" geom1="trunk" geom2="floor" num="1" data="found"/>
+    <contact name="left_thigh_contact" geom1="left_thigh" geom2="floor" num="1" data="found"/>
+    <contact name="left_shank_contact" geom1="left_shank" geom2="floor" num="1" data="found"/>
+    <contact name="right_thigh_contact" geom1="right_thigh" geom2="floor" num="1" data="found"/>
+    <contact name="right_shank_contact" geom1="right_shank" geom2="floor" num="1" data="found"/>
+  </sensor>
+
   <actuator>
     <motor name="left_hip" joint="left_hip" ctrlrange="-10 10"/>
     <motor name="right_hip" joint="right_hip" ctrlrange="-10 10"/>

@@ -1,0 +1,254 @@
+"""Speed and memory of moment matching: the custom autograd layer against plain autograd.
+
+For (n, D+F, E) in (200, 5, 4), (450, 9, 8), (450, 25, 23), measures side by side in
+one run:
+
+* forward time, and forward + backward time, of one ``predict``;
+* the same for a 40-step chain of predictions fed back as inputs (a fixed control
+  appended to the state), with the peak memory of the forward + backward pass;
+
+for ``tp.MomentMatching`` (custom ``PairMoments`` Function, analytic backward,
+nothing of size `n x n` kept between steps) and for a plain autograd implementation
+of the same math written below (all target pairs at once, autograd keeps every
+intermediate). Each measurement runs in a fresh subprocess so that its peak
+resident memory is its own. Where the plain chain would not fit in memory it runs
+fewer steps and the table says so (memory grows linearly in the steps).
+
+Usage::
+
+    python benchmarks/propagation.py            # the full table (about 10 minutes on 2 cores)
+    python benchmarks/propagation.py --quick    # the smallest configuration only
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import resource
+import subprocess
+import sys
+import time
+
+import torch
+
+CONFIGS = [(200, 5, 4), (450, 9, 8), (450, 25, 23)]
+CHAIN = 40
+# plain autograd keeps ~6 `E x E x n x n` float64 blocks per step; cap its chain at this
+PLAIN_MEMORY_BUDGET = 6 * 2**30
+
+
+# --------------------------------------------------------------------------------------
+# plain autograd moment matching (the reference: same math, no custom Function)
+# --------------------------------------------------------------------------------------
+def plain_predict(m, S, X, beta, iL, alpha2, iK):
+    """Exact GP moment matching written directly in autograd over all `E x E` pairs."""
+    E, n = beta.shape
+    D = m.shape[0]
+    eye = torch.eye(D, dtype=m.dtype)
+    nu = X - m
+    # mean and cov[x, Delta]: (S + Lambda_a)^-1 = sl (sl S sl + I)^-1 sl
+    sl = iL.sqrt()
+    B = sl[:, :, None] * S * sl[:, None, :] + eye
+    V = nu[None] * sl[:, None, :]
+    Bi_V = torch.linalg.solve(B, V.mT)
+    q = alpha2[:, None] * torch.exp(-0.5 * (V * Bi_V.mT).sum(-1)) / torch.det(B).sqrt()[:, None]
+    mu = (beta * q).sum(-1)
+    cross = S @ (sl * (Bi_V * (beta * q)[:, None, :]).sum(-1)).mT
+    # all pairs at once: R_ab = S (L_a^-1 + L_b^-1) + I
+    lam = iL[:, None, :] + iL[None, :, :]  # E x E x D
+    s = lam.sqrt()
+    C = s[..., :, None] * S * s[..., None, :] + eye
+    T = S - (s[..., :, None] * S).mT @ torch.linalg.solve(C, s[..., :, None] * S)
+    A = nu[None] * iL[:, None, :]  # E x n x D
+    AT = A[:, None] @ T  # E x E x n x D
+    BT = A[None] @ T
+    ra = -0.5 * (nu[None] * A).sum(-1)[:, None, :] + 0.5 * (AT * A[:, None]).sum(-1)
+    rb = -0.5 * (nu[None] * A).sum(-1)[None, :, :] + 0.5 * (BT * A[None]).sum(-1)
+    logQ = (
+        (alpha2[:, None].log() + alpha2[None, :].log() - 0.5 * torch.logdet(C))[..., None, None]
+        + ra[..., :, None]
+        + rb[..., None, :]
+        + AT @ A[None].mT
+    )
+    Q = logQ.exp()  # E x E x n x n
+    E2 = torch.einsum("an,abnm,bm->ab", beta, Q, beta)
+    tr = (iK * Q.diagonal(dim1=0, dim2=1).permute(2, 0, 1)).sum((-2, -1))
+    cov = E2 - mu[:, None] * mu[None, :] + torch.diag(alpha2 - tr)
+    return mu, cov, cross
+
+
+# --------------------------------------------------------------------------------------
+# workers
+# --------------------------------------------------------------------------------------
+def _model(n, Din, E, seed=0):
+    import torchpilco as tp
+
+    g = torch.Generator().manual_seed(seed)
+    X = torch.randn(n, Din, generator=g)
+    W = torch.randn(Din, E, generator=g) / Din**0.5
+    Y = 0.1 * torch.sin(X @ W) + 0.01 * torch.randn(n, E, generator=g)
+    model = tp.GPDynamicsModel(X, Y)
+    with torch.no_grad():  # fixed, sensible hyper-parameters: the benchmark is not about fitting
+        model.gp.covar_module.base_kernel.lengthscale = torch.full((E, 1, Din), 1.5)
+        model.gp.covar_module.outputscale = torch.full((E,), 0.01)
+        model.gp.likelihood.noise = torch.full((E, 1), 1e-4)
+    return model
+
+
+def _step_fn(impl, model, Din, E):
+    import torchpilco as tp
+
+    c = model.cache
+    F = Din - E
+    u0 = torch.zeros(F)
+    mm = tp.MomentMatching()
+
+    def predict(m, S):
+        if impl == "plain":
+            return plain_predict(m, S, c.X, c.beta, c.inv_lengthscale_sq, c.signal_var, c.iK)
+        p = mm.predict(model, tp.Gaussian(m, S, validate=False))
+        return p.mean, p.cov, p.cross_cov
+
+    def step(mx, Sx):
+        # [x; u] with a deterministic control, then x_{t+1} (math.md Sec. 3)
+        m = torch.cat([mx, u0])
+        S = torch.block_diag(Sx, torch.zeros(F, F))
+        mu, cov, cross = predict(m, S)
+        C = cross[:E]
+        return mx + mu, Sx + cov + C + C.mT
+
+    return predict, step
+
+
+def _rss_bytes() -> int:
+    with open("/proc/self/statm") as f:
+        return int(f.read().split()[1]) * resource.getpagesize()
+
+
+def worker(impl: str, n: int, Din: int, E: int, mode: str, steps: int, repeats: int) -> dict:
+    torch.set_default_dtype(torch.float64)
+    model = _model(n, Din, E)
+    predict, step = _step_fn(impl, model, Din, E)
+    g = torch.Generator().manual_seed(1)
+    A = 0.1 * torch.randn(E, E, generator=g)
+    m0 = 0.1 * torch.randn(E, generator=g)
+    S0 = A @ A.T + 1e-3 * torch.eye(E)
+
+    def run(backward: bool):
+        m = m0.clone().requires_grad_(backward)
+        S = S0.clone().requires_grad_(backward)
+        if mode == "single":
+            F = Din - E
+            mu, cov, cross = predict(
+                torch.cat([m, torch.zeros(F)]), torch.block_diag(S, 1e-4 * torch.eye(F))
+            )
+            loss = mu.sum() + cov.sum() + cross.sum()
+        else:
+            mx, Sx = m, S
+            for _ in range(steps):
+                mx, Sx = step(mx, Sx)
+            loss = mx.sum() + Sx.sum()
+        if backward:
+            loss.backward()
+        return loss
+
+    with torch.no_grad():
+        run(False)  # warm up, and the model's cache
+    run(True)
+    base = _rss_bytes()
+    out = {}
+    for backward in (False, True):
+        times = []
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            if backward:
+                run(True)
+            else:
+                with torch.no_grad():
+                    run(False)
+            times.append(time.perf_counter() - t0)
+        out["fwd_bwd" if backward else "fwd"] = sorted(times)[len(times) // 2]
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+    out["peak_bytes"] = max(0, peak - base)
+    return out
+
+
+def _spawn(impl, n, Din, E, mode, steps, repeats) -> dict:
+    cmd = [sys.executable, __file__, "--worker", impl, str(n), str(Din), str(E), mode, str(steps)]
+    cmd += ["--repeats", str(repeats)]
+    res = subprocess.run(cmd, capture_output=True, text=True, check=False)
+    if res.returncode != 0:
+        return {"error": (res.stderr.strip().splitlines() or ["killed"])[-1]}
+    return json.loads(res.stdout.strip().splitlines()[-1])
+
+
+def _fmt_t(t):
+    return f"{t * 1e3:9.1f} ms" if t < 10 else f"{t:9.2f} s "
+
+
+def _fmt_m(b):
+    return f"{b / 2**20:8.0f} MB"
+
+
+def main(argv=None) -> None:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--quick", action="store_true", help="the smallest configuration only")
+    p.add_argument("--worker", nargs=6, metavar=("IMPL", "N", "DIN", "E", "MODE", "STEPS"))
+    p.add_argument("--repeats", type=int, default=3)
+    p.add_argument("--json", help="also write the results to this JSON file")
+    args = p.parse_args(argv)
+    if args.worker:
+        impl, n, Din, E, mode, steps = args.worker
+        print(json.dumps(worker(impl, int(n), int(Din), int(E), mode, int(steps), args.repeats)))
+        return
+
+    configs = CONFIGS[:1] if args.quick else CONFIGS
+    rows = []
+    from tqdm.auto import tqdm
+
+    todo = [(c, mode) for c in configs for mode in ("single", "chain")]
+    for (n, Din, E), mode in tqdm(todo, desc="benchmark"):
+        repeats = args.repeats if (mode == "single" or n * E < 5000) else 1
+        custom = _spawn("custom", n, Din, E, mode, CHAIN, repeats)
+        plain_steps = CHAIN
+        if mode == "chain":
+            per_step = 6 * E * E * n * n * 8
+            plain_steps = max(1, min(CHAIN, PLAIN_MEMORY_BUDGET // per_step))
+        plain = _spawn("plain", n, Din, E, mode, plain_steps, repeats)
+        rows.append(((n, Din, E), mode, custom, plain, plain_steps))
+
+    print()
+    print("Moment matching: custom autograd layer (tp.MomentMatching) vs plain autograd, float64,")
+    print(f"{torch.get_num_threads()} threads. Ratios are plain / custom (> 1: the layer is faster or smaller).")
+    print()
+    hdr = f"{'(n, D+F, E)':>14} {'what':>10} {'':>6} {'custom':>12} {'plain':>12} {'ratio':>7}"
+    print(hdr)
+    print("-" * len(hdr))
+    results = []
+    for cfg, mode, c, pl, psteps in rows:
+        what = "predict" if mode == "single" else f"{CHAIN}-step"
+        if "error" in c:
+            print(f"{cfg!s:>14} {what:>10} custom failed: {c['error']}")
+            continue
+        scale = CHAIN / psteps if mode == "chain" else 1.0
+        note = "" if scale == 1 else f"  plain ran {psteps} step(s), x{scale:.0f} extrapolated"
+        for key, label in (("fwd", "fwd"), ("fwd_bwd", "fwd+bwd")):
+            pv = pl.get(key, float("nan")) * scale if "error" not in pl else float("nan")
+            print(
+                f"{cfg!s:>14} {what:>10} {label:>6} {_fmt_t(c[key])} {_fmt_t(pv) if pv == pv else 'failed':>12} "
+                f"{pv / c[key]:7.2f}{note if key == 'fwd_bwd' else ''}"
+            )
+        if mode == "chain":
+            pm = pl.get("peak_bytes", float("nan")) * scale if "error" not in pl else float("nan")
+            print(
+                f"{cfg!s:>14} {what:>10} {'memory':>6} {_fmt_m(c['peak_bytes'])} "
+                f"{_fmt_m(pm) if pm == pm else 'failed':>12} {pm / max(c['peak_bytes'], 1):7.1f}"
+            )
+        results.append({"config": cfg, "mode": mode, "custom": c, "plain": pl, "plain_steps": psteps})
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump(results, f, indent=2)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,222 @@
+"""Moment-matched sin/cos features and feature maps against Monte Carlo."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+
+from torchpilco.distributions import Gaussian, Particles, Prediction
+from torchpilco.features import (
+    AngleFeatures,
+    ChainFeatures,
+    LinearFeatures,
+    augment_angles,
+    augment_angles_points,
+    gaussian_sin,
+    sin_cos_moments,
+)
+
+N_MC = 1_000_000
+
+
+# -- Monte Carlo helpers (reusable: candidates for torchpilco/testing.py) ---------------
+def correlated_cov(d: int, rho: float = 0.9, scales=None, seed: int = 0) -> torch.Tensor:
+    """A `d x d` covariance with correlations of magnitude ``rho`` (random signs)."""
+    g = torch.Generator().manual_seed(seed)
+    sign = torch.where(torch.rand(d, generator=g) < 0.5, -1.0, 1.0)
+    R = (1 - rho) * torch.eye(d) + rho * torch.outer(sign, sign)
+    s = torch.linspace(0.5, 1.2, d) if scales is None else torch.as_tensor(scales)
+    return s[:, None] * R * s[None, :]
+
+
+def mc_moments(x: torch.Tensor, y: torch.Tensor) -> dict[str, torch.Tensor]:
+    """Sample mean, cov and cross-cov of `N x q` inputs and `N x p` outputs with their SEs."""
+    n = y.shape[0]
+    yc = y - y.mean(0)
+    xc = x - x.mean(0)
+    cov = yc.T @ yc / (n - 1)
+    cross = xc.T @ yc / (n - 1)
+    y2, x2 = yc * yc, xc * xc
+    return {
+        "mean": y.mean(0),
+        "se_mean": yc.std(0) / math.sqrt(n),
+        "cov": cov,
+        "se_cov": ((y2.T @ y2 / n - cov**2).clamp_min(0) / n).sqrt(),
+        "cross": cross,
+        "se_cross": ((x2.T @ y2 / n - cross**2).clamp_min(0) / n).sqrt(),
+    }
+
+
+def assert_mc(value: torch.Tensor, mc: torch.Tensor, se: torch.Tensor, name: str, k: float = 5.0):
+    """``|value - mc| <= k se`` element-wise (plus a round-off floor)."""
+    value = value.detach()
+    err = (value - mc).abs()
+    tol = k * se + 1e-9 * (1 + mc.abs())
+    ratio = (err / tol).max().item()
+    assert ratio <= 1.0, f"{name}: max |err| / tol = {ratio:.3g}, max err {err.max().item():.3g}"
+
+
+def assert_prediction_mc(pred, x_samples, y_samples, k: float = 5.0):
+    mc = mc_moments(x_samples, y_samples)
+    assert_mc(pred.mean, mc["mean"], mc["se_mean"], "mean", k)
+    assert_mc(pred.cov, mc["cov"], mc["se_cov"], "cov", k)
+    assert_mc(pred.cross_cov, mc["cross"], mc["se_cross"], "cross_cov", k)
+
+
+# -- tests ------------------------------------------------------------------------------
+@pytest.fixture
+def x4() -> Gaussian:
+    return Gaussian(torch.tensor([0.3, -1.2, 2.0, 0.7]), correlated_cov(4, 0.9))
+
+
+def test_sin_cos_moments_mc(x4):
+    idx = [0, 2, 3]
+    M, V, C = sin_cos_moments(x4.mean, x4.cov, idx)
+    assert M.shape == (6,) and V.shape == (6, 6) and C.shape == (4, 6)
+    s = x4.sample(N_MC)
+    a = s[:, idx]
+    feats = torch.cat([torch.sin(a), torch.cos(a)], -1)
+    assert_prediction_mc(Prediction(M, V, C), s, feats)
+
+
+def test_gaussian_sin_mc():
+    m = torch.tensor([0.4, -2.0, 1.1])
+    S = correlated_cov(3, 0.95, scales=[0.8, 1.5, 0.6])
+    M, V, C = gaussian_sin(m, S)
+    s = Gaussian(m, S).sample(N_MC)
+    assert_prediction_mc(Prediction(M, V, C), s, torch.sin(s))
+
+
+def test_augment_angles_joint_mc(x4):
+    y = augment_angles(x4, [1, 3])
+    assert y.dim == 8
+    torch.testing.assert_close(y.mean[:4], x4.mean)
+    torch.testing.assert_close(y.cov[:4, :4], x4.cov)
+    s = x4.sample(N_MC)
+    z = augment_angles_points(s, [1, 3])
+    mc = mc_moments(s, z)
+    assert_mc(y.mean, mc["mean"], mc["se_mean"], "mean")
+    assert_mc(y.cov, mc["cov"], mc["se_cov"], "cov")
+    torch.testing.assert_close(y.cov, y.cov.mT)
+    assert torch.linalg.eigvalsh(y.cov).min() > -1e-12
+
+
+def test_angle_features_replace_mc(x4):
+    f = AngleFeatures([0, 2], replace=True)
+    assert f.out_dim(4) == 6
+    p = f.predict(x4)
+    s = x4.sample(N_MC)
+    z = f.points(s)
+    torch.testing.assert_close(z[:, :2], s[:, [1, 3]])
+    assert_prediction_mc(p, s, z)
+
+
+def test_chain_angle_then_linear_is_exact_mc(x4):
+    # hip height l cos(th) and a mixture: affine after the angle features stays exact
+    A = torch.tensor([[0.0, 0, 0, 0, 0, 0, 2.0, 0], [1.0, -0.5, 0, 0, 0.3, 0, 0, -0.7]])
+    f = ChainFeatures(AngleFeatures([0, 3]), LinearFeatures(A, torch.tensor([0.1, -0.2])))
+    assert f.out_dim(4) == 2
+    p = f.predict(x4)
+    s = x4.sample(N_MC)
+    assert_prediction_mc(p, s, f.points(s))
+    # calling on a Gaussian gives the features' Gaussian
+    g = f(x4)
+    assert isinstance(g, Gaussian) and not isinstance(g, Particles)
+    torch.testing.assert_close(g.mean, p.mean)
+
+
+def test_feature_prediction_chains_cross_cov(x4):
+    # a Prediction input (from some z) gives cov[z, f] = cov[z, x] J
+    lin = LinearFeatures(torch.tensor([[1.0, 0.5, 0, 0], [0, 1.0, 0, -1.0], [0.2, 0, 1, 0]]))
+    px = lin.predict(x4)  # exact: x' = A x with cov[x, x'] known
+    f = AngleFeatures([0, 2])
+    p = f.predict(px)
+    assert p.cross_cov.shape == (4, 7)
+    s = x4.sample(N_MC)
+    assert_prediction_mc(p, s, f.points(lin.points(s)))
+
+
+def test_zero_covariance_matches_points(x4):
+    x0 = Gaussian(x4.mean, torch.zeros(4, 4))
+    y = augment_angles(x0, [0, 1, 2])
+    torch.testing.assert_close(y.mean, augment_angles_points(x4.mean, [0, 1, 2]))
+    assert y.cov.abs().max() == 0
+    f = AngleFeatures([2], replace=True)
+    p = f.predict(x0)
+    torch.testing.assert_close(p.mean, f.points(x4.mean))
+    assert p.cov.abs().max() == 0 and p.cross_cov.abs().max() == 0
+
+
+def test_small_variance_is_accurate():
+    # expm1 keeps tiny variances exact: var[sin x] -> cos^2(mu) s to relative 1e-9
+    s = 1e-12
+    m = torch.tensor([0.7])
+    _, V, _ = gaussian_sin(m, torch.tensor([[s]]))
+    torch.testing.assert_close(V[0, 0], torch.cos(m[0]) ** 2 * s, rtol=1e-9, atol=0)
+
+
+def test_batch_equals_loop():
+    m = torch.randn(2, 3, 4)
+    S = torch.stack([correlated_cov(4, 0.5, seed=i) for i in range(6)]).reshape(2, 3, 4, 4)
+    y = augment_angles(Gaussian(m, S), [0, 3])
+    f = AngleFeatures([1], replace=True)
+    p = f.predict(Gaussian(m, S))
+    for i in range(2):
+        for j in range(3):
+            yi = augment_angles(Gaussian(m[i, j], S[i, j]), [0, 3])
+            torch.testing.assert_close(y.mean[i, j], yi.mean)
+            torch.testing.assert_close(y.cov[i, j], yi.cov)
+            pi = f.predict(Gaussian(m[i, j], S[i, j]))
+            torch.testing.assert_close(p.cross_cov[i, j], pi.cross_cov)
+
+
+def test_particles_are_mapped():
+    samples = torch.randn(100, 3)
+    y = augment_angles(Particles(samples), [2])
+    assert isinstance(y, Particles)
+    torch.testing.assert_close(y.samples, augment_angles_points(samples, [2]))
+    z = AngleFeatures([0], replace=True)(Particles(samples))
+    assert isinstance(z, Particles) and z.dim == 4
+
+
+def test_gradcheck():
+    m = torch.tensor([0.3, -0.8, 1.4], requires_grad=True)
+    A = torch.tensor([[0.7, 0.1, 0.0], [0.3, 0.5, 0.0], [-0.2, 0.4, 0.6]], requires_grad=True)
+
+    def f(m, A):
+        return sin_cos_moments(m, A @ A.mT, [0, 2])
+
+    assert torch.autograd.gradcheck(f, (m, A))
+
+    def g(m, A):
+        return AngleFeatures([1], replace=True).moments(m, A @ A.mT)
+
+    assert torch.autograd.gradcheck(g, (m, A))
+    assert torch.autograd.gradcheck(lambda m, A: gaussian_sin(m, A @ A.mT), (m, A))
+
+
+def test_bad_inputs(x4):
+    with pytest.raises(ValueError, match="repeated"):
+        augment_angles(x4, [1, 1])
+    with pytest.raises(ValueError, match="out of range"):
+        augment_angles(x4, [4])
+    with pytest.raises(ValueError, match="non-negative"):
+        augment_angles(x4, [-1])
+    with pytest.raises(TypeError, match="integers"):
+        augment_angles(x4, [0.5])
+    with pytest.raises(TypeError, match="Gaussian"):
+        augment_angles(x4.mean, [0])
+    with pytest.raises(ValueError, match="cov must be"):
+        sin_cos_moments(torch.zeros(3), torch.eye(2), [0])
+    with pytest.raises(TypeError, match="dtype"):
+        gaussian_sin(torch.zeros(2), torch.eye(2, dtype=torch.float32))
+    with pytest.raises(ValueError, match="out of range"):
+        AngleFeatures([5]).out_dim(4)
+    with pytest.raises(ValueError, match="expects 3-dim"):
+        LinearFeatures(torch.ones(2, 3)).points(torch.ones(4))
+    with pytest.raises(TypeError, match="FeatureMap"):
+        ChainFeatures(lambda x: x)
+    with pytest.raises(TypeError, match="Tensor or a torchpilco.Gaussian"):
+        AngleFeatures([0])("not a tensor")

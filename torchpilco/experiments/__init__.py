@@ -1,0 +1,92 @@
+"""Learning experiments: plain dataclass configurations and ``run(config)`` functions.
+
+This package is where the library meets the simulators: its modules may import
+``gymnasium`` and ``walkers`` (inside functions, so that importing
+:mod:`torchpilco.experiments` stays light). The ``torchpilco`` command line
+(:mod:`torchpilco.cli`) runs them by name.
+
+Every configuration has the fields ``seed``, ``iterations``, ``propagator``,
+``out``, ``recording`` and ``resume`` (the command line's flags); the rest are
+task settings.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from dataclasses import dataclass, field
+from typing import Any
+
+__all__ = ["PROPAGATORS", "ExperimentResult", "make_propagator", "write_json"]
+
+#: the propagators an experiment can name
+PROPAGATORS = ("moment_matching", "particles", "linearization")
+
+
+def make_propagator(name: str, num_particles: int = 200, seed: int = 0):
+    """A propagator by name.
+
+    Args:
+        name: ``"moment_matching"``, ``"particles"`` or ``"linearization"``.
+        num_particles: ``N`` for ``"particles"``.
+        seed: seed of the particles' common random numbers.
+
+    Returns:
+        The :class:`~torchpilco.Propagator`.
+    """
+    from torchpilco.propagation import Linearization, MomentMatching, ParticleSampling
+
+    if name == "moment_matching":
+        return MomentMatching()
+    if name == "particles":
+        return ParticleSampling(num_particles=num_particles, seed=seed)
+    if name == "linearization":
+        return Linearization()
+    raise ValueError(f"unknown propagator {name!r}; choose one of {', '.join(PROPAGATORS)}")
+
+
+def recording_path(out: str, recording: str | None) -> str | None:
+    """The ``.rrd`` path of a run: ``recording``, else ``<out>/run.rrd``; ``"none"``: no file."""
+    if recording is not None and recording.lower() in ("", "none", "off"):
+        return None
+    return recording if recording is not None else os.path.join(out, "run.rrd")
+
+
+@dataclass
+class ExperimentResult:
+    """What an experiment's ``run`` returns.
+
+    Attributes:
+        learner: the :class:`~torchpilco.PILCO` learner (data, model, policy, records).
+        records: the learning curve (one dict per iteration).
+        solved: whether the task's success criterion was met in some iteration.
+        solved_at_seconds: total seconds of data, the successful trial included, at
+            the first success (``nan`` if never).
+        summary: JSON-able summary (also written to ``<out>/summary.json``).
+    """
+
+    learner: Any
+    records: list[dict[str, Any]]
+    solved: bool
+    solved_at_seconds: float
+    summary: dict[str, Any] = field(default_factory=dict)
+
+
+def write_json(path: str, data: dict[str, Any]) -> None:
+    """Write ``data`` as JSON (NaN as ``null``), creating the folder."""
+    folder = os.path.dirname(path)
+    if folder:
+        os.makedirs(folder, exist_ok=True)
+
+    def clean(v):
+        if isinstance(v, float) and not math.isfinite(v):
+            return None
+        if isinstance(v, dict):
+            return {k: clean(x) for k, x in v.items()}
+        if isinstance(v, (list, tuple)):
+            return [clean(x) for x in v]
+        return v
+
+    with open(path, "w") as f:
+        json.dump(clean(data), f, indent=1)

@@ -1,0 +1,300 @@
+"""PILCO on Gymnasium's own ``Pendulum-v1``.
+
+``Pendulum-v1`` observes ``[cos theta, sin theta, thdot]``; PILCO needs the state, so
+:class:`PendulumStateObservation` (a small ``ObservationWrapper``) exposes
+``[theta, thdot]`` read from ``env.unwrapped.state`` (``theta = 0`` upright, not
+wrapped; ``dt = 0.05`` s; torque bounded to 2).
+
+Setup (all in :class:`PendulumConfig`):
+
+* augmentation ``z = [theta, thdot, sin theta, cos theta]``; the GP sees
+  ``[thdot, sin theta, cos theta, u]``, the policy ``[thdot, sin theta, cos theta]``;
+* policy: an RBF network with ``num_basis`` bases and the sine saturation to 2;
+* cost: the saturating cost of the tip's distance from the top,
+  ``1 - exp(-d^2 / (2 a^2))`` with ``d^2 = sin^2 theta + (cos theta - 1)^2``;
+* trials start where ``Pendulum-v1`` starts them (uniform angle, ``|thdot| <= 1``)
+  unless ``start = "down"``; the planning distribution ``p(x_0)`` is a broad
+  Gaussian around the bottom;
+* success: the mean return of ``test_episodes`` standard ``Pendulum-v1`` episodes
+  (200 steps, standard resets, not used as data) above ``solved_return``.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from torchpilco.experiments import (
+    ExperimentResult,
+    make_propagator,
+    recording_path,
+    write_json,
+)
+
+__all__ = ["PendulumConfig", "make_env", "make_learner", "evaluate", "run", "STATE_NAMES"]
+
+STATE_NAMES = ("theta", "thdot")
+
+
+@dataclass
+class PendulumConfig:
+    """Settings of the ``Pendulum-v1`` experiment (see the module docstring).
+
+    Attributes:
+        seed: seed of the run (policy initialisation, random actions, episodes).
+        iterations: learning iterations (trials after the random rollout).
+        propagator: ``"moment_matching"``, ``"particles"`` or ``"linearization"``.
+        num_particles: particles for ``"particles"``.
+        out: output folder (checkpoint, learning curve, summary).
+        recording: ``.rrd`` path (default ``<out>/run.rrd``; ``"none"``: no recording).
+        resume: continue from the checkpoint in ``out``.
+        progress: progress bars.
+        dt: seconds per step (``Pendulum-v1``'s 0.05).
+        horizon: steps per trial and prediction.
+        initial_random_steps: steps of the random-action rollout.
+        start: ``"uniform"`` (Gymnasium's reset) or ``"down"`` (hanging, ``start_std``).
+        start_std: standard deviation of both coordinates for ``start = "down"``.
+        x0_std_theta: std of the angle in ``p(x_0)`` (mean: hanging down, ``pi``).
+        x0_std_thdot: std of the angular velocity in ``p(x_0)``.
+        num_basis: RBF bases.
+        cost_width: ``a`` of the saturating cost.
+        optimizer: ``"lbfgs"`` or ``"adam"``.
+        policy_iterations: L-BFGS iterations (Adam steps).
+        policy_max_evals: objective evaluations per optimisation (L-BFGS).
+        restarts: optimisation restarts.
+        fit_max_iter: GP fitting iterations.
+        test_episodes: standard episodes for the success test (after every iteration).
+        test_seed: seed of the first test episode (``test_seed + i`` for the i-th).
+        solved_return: success threshold of the mean test return.
+        stop_when_solved: stop iterating at the first success.
+    """
+
+    seed: int = 0
+    iterations: int = 4
+    propagator: str = "moment_matching"
+    num_particles: int = 200
+    out: str = "runs/pendulum"
+    recording: str | None = None
+    resume: bool = False
+    progress: bool = True
+    dt: float = 0.05
+    horizon: int = 40
+    initial_random_steps: int = 40
+    start: str = "uniform"
+    start_std: float = 0.1
+    x0_std_theta: float = 1.0
+    x0_std_thdot: float = 0.5
+    num_basis: int = 30
+    cost_width: float = 0.5
+    optimizer: str = "lbfgs"
+    policy_iterations: int = 100
+    policy_max_evals: int = 150
+    restarts: int = 0
+    fit_max_iter: int = 100
+    test_episodes: int = 10
+    test_seed: int = 10_000
+    solved_return: float = -200.0
+    stop_when_solved: bool = False
+
+
+_WRAPPER: type | None = None
+
+
+def _wrapper_class() -> type:
+    """The ``ObservationWrapper`` class (built on first use: gymnasium is imported lazily)."""
+    global _WRAPPER
+    if _WRAPPER is not None:
+        return _WRAPPER
+    import gymnasium as gym
+    from gymnasium import spaces
+
+    class PendulumStateObservation(gym.ObservationWrapper):
+        """Observe ``Pendulum-v1``'s state ``[theta, thdot]`` instead of ``[cos, sin, thdot]``.
+
+        Args:
+            env: a ``Pendulum-v1`` environment (possibly wrapped).
+            start: ``"uniform"`` keeps Gymnasium's reset; ``"down"`` starts hanging,
+                ``[pi, 0] + start_std * N(0, I)`` (drawn from the env's generator).
+            start_std: see ``start``.
+        """
+
+        def __init__(self, env: gym.Env, start: str = "uniform", start_std: float = 0.1):
+            super().__init__(env)
+            if start not in ("uniform", "down"):
+                raise ValueError(f"start must be 'uniform' or 'down', got {start!r}")
+            if start_std < 0:
+                raise ValueError(f"start_std must be non-negative, got {start_std}")
+            self.start = start
+            self.start_std = float(start_std)
+            max_speed = float(getattr(env.unwrapped, "max_speed", 8.0))
+            high = np.array([1e4, max_speed])
+            self.observation_space = spaces.Box(-high, high, dtype=np.float64)
+            self.dt = float(getattr(env.unwrapped, "dt", 0.05))
+
+        def reset(self, *, seed=None, options=None):
+            obs, info = self.env.reset(seed=seed, options=options)
+            if self.start == "down":
+                base = self.env.unwrapped
+                base.state = np.array([math.pi, 0.0]) + self.start_std * base.np_random.normal(
+                    size=2
+                )
+            return self.observation(obs), info
+
+        def observation(self, observation):
+            return np.asarray(self.env.unwrapped.state, dtype=np.float64).copy()
+
+    _WRAPPER = PendulumStateObservation
+    return _WRAPPER
+
+
+def __getattr__(name: str):
+    if name == "PendulumStateObservation":
+        return _wrapper_class()
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+def make_env(start: str = "uniform", start_std: float = 0.1):
+    """``Pendulum-v1`` observing its state ``[theta, thdot]``."""
+    import gymnasium as gym
+
+    return _wrapper_class()(gym.make("Pendulum-v1"), start=start, start_std=start_std)
+
+
+def make_learner(config: PendulumConfig):
+    """The env, policy, cost, propagator and :class:`~torchpilco.PILCO` learner of a config."""
+    from torchpilco.costs import SaturatingCost
+    from torchpilco.distributions import Gaussian
+    from torchpilco.features.angles import AngleFeatures as PolicyAngles
+    from torchpilco.features.augmentation import AngleFeatures
+    from torchpilco.models.gp_dynamics import FitConfig
+    from torchpilco.pilco import PILCO, PILCOConfig
+    from torchpilco.policies import RBFPolicy
+
+    dtype = torch.float64
+    env = make_env(config.start, config.start_std)
+    g = torch.Generator().manual_seed(config.seed)
+    x0 = Gaussian(
+        torch.tensor([math.pi, 0.0], dtype=dtype),
+        torch.diag(torch.tensor([config.x0_std_theta, config.x0_std_thdot], dtype=dtype) ** 2),
+    )
+    # policy on [thdot, sin theta, cos theta], centres drawn from p(x0)
+    policy = RBFPolicy(
+        2, 1, config.num_basis, max_action=2.0, features=PolicyAngles([0], replace=True)
+    ).to(dtype)
+    policy.init_from_states(x0, generator=g, weight_std=0.1, lengthscales=1.0)
+    cost = SaturatingCost(
+        target=torch.tensor([0.0, 1.0], dtype=dtype),
+        weight=torch.full((2,), 1.0 / config.cost_width**2, dtype=dtype),
+        dims=[2, 3],
+        angle_dims=[0],
+    )
+    augment = AngleFeatures(2, [0])  # z = [theta, thdot, sin, cos]
+    pcfg = PILCOConfig(
+        seed=config.seed,
+        dt=config.dt,
+        initial_rollouts=1,
+        initial_rollout_steps=config.initial_random_steps,
+        optimizer=config.optimizer,
+        policy_iterations=config.policy_iterations,
+        policy_max_evals=config.policy_max_evals,
+        restarts=config.restarts,
+        fit=FitConfig(max_iter=config.fit_max_iter),
+        progress=config.progress,
+    )
+    learner = PILCO(
+        env,
+        policy,
+        cost,
+        make_propagator(config.propagator, config.num_particles, config.seed),
+        horizon=config.horizon,
+        initial_state=x0,
+        config=pcfg,
+        augment=augment,
+        policy_dims=[0, 1],
+        features=[1, 2, 3, 4],  # [thdot, sin, cos, u]: not the raw angle
+    )
+    return learner
+
+
+def evaluate(learner, episodes: int = 10, seed: int = 10_000, steps: int = 200) -> list[float]:
+    """Returns of the learner's policy on standard ``Pendulum-v1`` episodes (not data).
+
+    Args:
+        learner: a :class:`~torchpilco.PILCO` learner on this task.
+        episodes: number of episodes.
+        seed: episode ``i`` is reset with ``seed + i``.
+        steps: steps per episode (``Pendulum-v1``'s 200).
+
+    Returns:
+        `episodes` returns (sums of Gymnasium's rewards).
+    """
+    env = make_env("uniform")
+    returns = []
+    for i in range(episodes):
+        obs, _ = env.reset(seed=seed + i)
+        total = 0.0
+        for _ in range(steps):
+            obs, r, terminated, truncated, _ = env.step(learner._policy_action(obs))
+            total += float(r)
+            if terminated or truncated:
+                break
+        returns.append(total)
+    env.close()
+    return returns
+
+
+def run(config: PendulumConfig) -> ExperimentResult:
+    """Learn the swing-up of ``Pendulum-v1`` with PILCO.
+
+    Writes the checkpoint and ``learning_curve.json`` into ``config.out``, the Rerun
+    recording, and ``summary.json``.
+
+    Returns:
+        The :class:`~torchpilco.experiments.ExperimentResult`; the success test is the
+        mean test return (after each iteration) above ``config.solved_return``.
+    """
+    learner = make_learner(config)
+
+    def after(lrn, record) -> bool:
+        returns = evaluate(lrn, config.test_episodes, config.test_seed)
+        record["test_returns"] = returns
+        record["test_mean_return"] = float(np.mean(returns))
+        record["solved"] = record["test_mean_return"] > config.solved_return
+        return config.stop_when_solved and record["solved"]
+
+    learner.learn(
+        config.iterations,
+        checkpoint_dir=config.out,
+        recording=recording_path(config.out, config.recording),
+        resume=config.resume,
+        state_names=STATE_NAMES,
+        callback=after,
+    )
+    return summarize("pendulum", config, learner)
+
+
+def summarize(task: str, config, learner) -> ExperimentResult:
+    """Summary of a finished run from its records (their ``solved`` flags), written to JSON."""
+    records = learner.records
+    solved = [r for r in records if r.get("solved")]
+    solved_at = solved[0]["data_seconds_after"] if solved else math.nan
+    times = [r["seconds"] for r in records]
+    summary = {
+        "task": task,
+        "config": dict(vars(config)),
+        "solved": bool(solved),
+        "solved_at_seconds": solved_at,
+        "iterations": learner.iteration,
+        "data_seconds": learner.data_seconds,
+        "seconds_per_iteration": float(np.mean(times)) if times else math.nan,
+        "learning_curve": learner.learning_curve(),
+        "solved_per_iteration": [bool(r.get("solved")) for r in records],
+        "test_mean_returns": [r.get("test_mean_return") for r in records],
+        "crashed": [r["crashed"] for r in records],
+    }
+    write_json(os.path.join(config.out, "summary.json"), summary)
+    return ExperimentResult(learner, records, bool(solved), solved_at, summary)

@@ -1,0 +1,877 @@
+"""The PILCO learning loop (paper Fig. 2), with checkpoints and learning curves.
+
+One iteration ``k = 1, 2, ...``:
+
+1. fit the GP dynamics model to all data so far (evidence maximisation);
+2. optimise the policy parameters ``theta`` on the predicted long-term cost
+   ``J(theta) / (T + 1) = 1/(T+1) sum_{t=0..T} E[c(x_t)]`` (Eq. 1, per time step), with
+   analytic gradients through the propagator (L-BFGS with a strong-Wolfe line
+   search by default, Adam as an option, random restarts as an option);
+3. predict the trajectory under the optimised policy (this is the learning curve's
+   "predicted" cost: it is computed before the trial);
+4. apply the policy to the environment for ``T`` steps (a *trial*), add the
+   transitions to the data and record the cost that was actually incurred;
+5. write a checkpoint (and the iteration's pictures to the Rerun recording).
+
+Before the first iteration, ``initial_rollouts`` episodes with random actions
+(uniform in the action space) make the first data set.
+
+The environment is any Gymnasium environment whose observation is the state
+``x`` (`D`) and whose action space is a ``Box`` (`F`); the observations are used as
+they come (measurement noise included). With an ``augment`` (e.g. angles by their
+sines and cosines) the GP's inputs are ``[z; u]`` with ``z = [x; phi(x)]``
+(`P + F`), ``features`` selects which of them each target's GP sees, and the
+policy sees ``z[policy_dims]``. The GP's targets are always ``x_{t+1} - x_t``.
+
+Data and time. A transition is ``dt`` seconds of interaction (``dt`` from the
+config, else ``env.unwrapped.dt``); the learning curve's x-axis is the seconds
+of data the model of that iteration was trained on (the paper's Fig. 5).
+
+Checkpoints hold everything needed to continue: the data, the model's
+hyper-parameters, the policy, the optimiser's state, the loop's and the global
+numpy/torch random-number states, and the learning curve. A run resumed from a
+checkpoint (:meth:`PILCO.resume`, ``learn(..., resume=True)``) produces exactly
+the iterations the uninterrupted run would have produced, and re-writes the Rerun
+recording of the earlier iterations.
+
+Failures. If the policy optimisation produces a non-finite cost or gradient, or
+a linear-algebra error (a failed Cholesky factorisation, say), the optimisation
+stops, the best policy evaluated so far (the policy it started from if none) is
+kept, a warning is logged (logger ``torchpilco.pilco``) and the iteration's record
+says ``crashed = True`` with the reason.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import logging
+import math
+import os
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import torch
+from torch import Tensor, nn
+
+from torchpilco.costs.base import Cost
+from torchpilco.distributions import Gaussian
+from torchpilco.models.gp_dynamics import FitConfig, GPDynamicsModel
+from torchpilco.propagation.base import Augmentation, Propagator
+
+__all__ = ["PILCO", "PILCOConfig", "Episode", "OptimizationCrash", "CHECKPOINT_FILE"]
+
+logger = logging.getLogger(__name__)
+
+#: the checkpoint's file name inside the checkpoint directory
+CHECKPOINT_FILE = "checkpoint.pt"
+_FORMAT_VERSION = 1
+
+
+class OptimizationCrash(RuntimeError):
+    """A policy optimisation met a non-finite objective or gradient."""
+
+
+@dataclass
+class PILCOConfig:
+    """Settings of the learning loop.
+
+    Attributes:
+        seed: seed of the loop's random numbers (random actions, episode seeds, restarts).
+        dt: seconds per environment step; ``None`` reads ``env.unwrapped.dt`` (1.0 if absent).
+        initial_rollouts: number of random-action episodes before the first iteration.
+        initial_rollout_steps: their length in steps (default: the horizon).
+        optimizer: ``"lbfgs"`` (strong-Wolfe line search) or ``"adam"``.
+        policy_iterations: L-BFGS iterations or Adam steps per optimisation.
+        policy_max_evals: most objective evaluations of one L-BFGS run (default
+            ``1.25 * policy_iterations``, torch's default).
+        lbfgs_lr: L-BFGS initial step length.
+        lbfgs_history: L-BFGS memory.
+        adam_lr: Adam's learning rate.
+        restarts: extra optimisations from perturbed parameters (the best is kept).
+        restart_noise: standard deviation of the (absolute) Gaussian perturbation of
+            every policy parameter for a restart.
+        fit: GP fitting settings (:class:`~torchpilco.models.FitConfig`).
+        refit_from_scratch: re-initialise the GP hyper-parameters before each fit
+            (PILCO's default is to start from the previous ones).
+        progress: show tqdm progress bars for fitting and optimisation.
+        info_state_key: if the env's ``info`` holds the true state under this key, it
+            is stored with the episode (for evaluation; learning uses observations).
+    """
+
+    seed: int = 0
+    dt: float | None = None
+    initial_rollouts: int = 1
+    initial_rollout_steps: int | None = None
+    optimizer: str = "lbfgs"
+    policy_iterations: int = 100
+    policy_max_evals: int | None = None
+    lbfgs_lr: float = 1.0
+    lbfgs_history: int = 100
+    adam_lr: float = 0.01
+    restarts: int = 0
+    restart_noise: float = 0.1
+    fit: FitConfig = field(default_factory=FitConfig)
+    refit_from_scratch: bool = False
+    progress: bool = True
+    info_state_key: str | None = "state"
+
+    def validate(self) -> None:
+        """Raise a ``ValueError`` naming the first bad field."""
+        if self.optimizer not in ("lbfgs", "adam"):
+            raise ValueError(f"optimizer must be 'lbfgs' or 'adam', got {self.optimizer!r}")
+        if self.dt is not None and not (self.dt > 0 and math.isfinite(self.dt)):
+            raise ValueError(f"dt must be positive, got {self.dt}")
+        if self.initial_rollouts < 1:
+            raise ValueError(f"initial_rollouts must be at least 1, got {self.initial_rollouts}")
+        if self.initial_rollout_steps is not None and self.initial_rollout_steps < 1:
+            raise ValueError(
+                f"initial_rollout_steps must be positive, got {self.initial_rollout_steps}"
+            )
+        if self.policy_iterations < 1:
+            raise ValueError(f"policy_iterations must be positive, got {self.policy_iterations}")
+        if self.policy_max_evals is not None and self.policy_max_evals < 1:
+            raise ValueError(f"policy_max_evals must be positive, got {self.policy_max_evals}")
+        if self.restarts < 0:
+            raise ValueError(f"restarts must be non-negative, got {self.restarts}")
+        for name in ("lbfgs_lr", "adam_lr"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"{name} must be positive, got {getattr(self, name)}")
+        if self.restart_noise < 0:
+            raise ValueError(f"restart_noise must be non-negative, got {self.restart_noise}")
+        if not isinstance(self.fit, FitConfig):
+            raise TypeError(f"fit must be a FitConfig, got {type(self.fit).__name__}")
+
+    def to_dict(self) -> dict[str, Any]:
+        """The configuration as plain JSON-able data."""
+        return dataclasses.asdict(self)
+
+
+@dataclass
+class Episode:
+    """One interaction with the environment.
+
+    Attributes:
+        states: `(T+1) x D` observed states ``x_0 .. x_T``.
+        actions: `T x F` applied (clipped) actions ``u_0 .. u_{T-1}``.
+        costs: `T+1` costs ``c(x_t)`` of the observed states.
+        random: whether the actions were random (an initial rollout).
+        seed: the seed the environment was reset with.
+        true_states: `(T+1) x D` true states if the env reports them, else None.
+    """
+
+    states: Tensor
+    actions: Tensor
+    costs: Tensor
+    random: bool
+    seed: int
+    true_states: Tensor | None = None
+
+    @property
+    def num_steps(self) -> int:
+        return self.actions.shape[0]
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+
+def _policy_params(policy: nn.Module) -> list[Tensor]:
+    return [p for p in policy.parameters() if p.requires_grad]
+
+
+def _snapshot(params: Sequence[Tensor]) -> list[Tensor]:
+    return [p.detach().clone() for p in params]
+
+
+def _restore(params: Sequence[Tensor], values: Sequence[Tensor]) -> None:
+    with torch.no_grad():
+        for p, v in zip(params, values, strict=True):
+            p.copy_(v)
+
+
+_FAILURE_WORDS = ("cholesky", "positive", "singular", "nan", "inf", "finite", "linalg", "converge")
+
+
+def _is_numerical_failure(err: BaseException) -> bool:
+    """Whether an exception is a numerical breakdown (kept policy) rather than a bug (raised)."""
+    if isinstance(err, (OptimizationCrash, torch.linalg.LinAlgError)):
+        return True
+    msg = str(err).lower()
+    return any(w in msg for w in _FAILURE_WORDS)
+
+
+def _to_list(x: Tensor | None) -> list | None:
+    return None if x is None else x.detach().cpu().tolist()
+
+
+class PILCO:
+    """Model-based policy search (PILCO) on a Gymnasium environment.
+
+    Args:
+        env: a Gymnasium environment; observation `D` (the state), ``Box`` action `F`.
+        policy: the policy (a :class:`~torchpilco.policies.Policy`), moved to float64;
+            its input is ``z[policy_dims]``.
+        cost: the immediate cost of a state `D` (:class:`~torchpilco.costs.Cost`).
+        propagator: a :class:`~torchpilco.Propagator` (moment matching, particles,
+            linearisation).
+        horizon: ``T``, steps per trial and of the predictions.
+        initial_state: ``p(x_0)``, a Gaussian over the state (mean `D`).
+        config: a :class:`PILCOConfig`.
+        augment: optional state augmentation ``z = [x; phi(x)]`` (protocol
+            :class:`~torchpilco.propagation.Augmentation`).
+        policy_dims: the entries of ``z`` the policy sees (default: all of ``z``).
+        features: the GP inputs each target sees, indices into ``[z; u]``: one list for
+            all targets, a list of ``D`` lists, or a `D x (P+F)` boolean mask (default: all).
+        restart_init: optional ``f(policy, generator)`` that re-initialises the policy
+            for a restart (default: perturb every parameter, ``restart_noise``).
+
+    Example:
+        >>> learner = PILCO(env, policy, cost, tp.MomentMatching(), horizon=40,
+        ...                 initial_state=x0)  # doctest: +SKIP
+        >>> learner.learn(iterations=5, checkpoint_dir="runs/cp", recording="runs/cp.rrd")  # doctest: +SKIP
+    """
+
+    def __init__(
+        self,
+        env: Any,
+        policy: nn.Module,
+        cost: Cost,
+        propagator: Propagator,
+        horizon: int,
+        initial_state: Gaussian,
+        config: PILCOConfig | None = None,
+        augment: Augmentation | None = None,
+        policy_dims: Sequence[int] | None = None,
+        features: Sequence[int] | Sequence[Sequence[int]] | Tensor | None = None,
+        restart_init: Callable[[nn.Module, torch.Generator], None] | None = None,
+    ) -> None:
+        self.config = config or PILCOConfig()
+        self.config.validate()
+        # 1. the environment's spaces
+        from gymnasium import spaces
+
+        if not isinstance(getattr(env, "action_space", None), spaces.Box):
+            raise TypeError("the environment's action space must be a gymnasium.spaces.Box")
+        obs_space = getattr(env, "observation_space", None)
+        if not isinstance(obs_space, spaces.Box) or len(obs_space.shape) != 1:
+            raise TypeError("the environment's observation space must be a 1-D Box (the state)")
+        if len(env.action_space.shape) != 1:
+            raise TypeError("the environment's action space must be a 1-D Box")
+        self.env = env
+        self.state_dim = obs_space.shape[0]
+        self.action_dim = env.action_space.shape[0]
+        # 2. the parts of the learner
+        if not isinstance(horizon, int) or isinstance(horizon, bool) or horizon < 1:
+            raise ValueError(f"horizon must be a positive int, got {horizon!r}")
+        if not isinstance(propagator, Propagator):
+            raise TypeError(f"propagator must be a Propagator, got {type(propagator).__name__}")
+        if not isinstance(cost, Cost):
+            raise TypeError(f"cost must be a torchpilco Cost, got {type(cost).__name__}")
+        if not isinstance(policy, nn.Module) or not _policy_params(policy):
+            raise TypeError("policy must be an nn.Module with trainable parameters")
+        if not isinstance(initial_state, Gaussian) or initial_state.mean.dim() != 1:
+            raise TypeError("initial_state must be one torchpilco.Gaussian (mean `D`)")
+        if initial_state.dim != self.state_dim:
+            raise ValueError(
+                f"initial_state is {initial_state.dim}-dimensional but observations are "
+                f"{self.state_dim}-dimensional"
+            )
+        if augment is not None and not isinstance(augment, Augmentation):
+            raise TypeError("augment must implement __call__(Gaussian) and points(Tensor)")
+        self.dtype = torch.float64
+        self.policy = policy.to(self.dtype)
+        self.cost = cost.to(self.dtype)
+        self.propagator = propagator
+        self.horizon = horizon
+        self.initial_state = initial_state.to(self.dtype)
+        self.augment = augment
+        self.aug_dim = self._aug_dim()
+        self.policy_dims = None if policy_dims is None else [int(i) for i in policy_dims]
+        if self.policy_dims is not None and any(
+            i < 0 or i >= self.aug_dim for i in self.policy_dims
+        ):
+            raise ValueError(f"policy_dims {self.policy_dims} out of range [0, {self.aug_dim})")
+        self.features = self._features(features)
+        self.restart_init = restart_init
+        self.dt = float(
+            self.config.dt if self.config.dt is not None else getattr(env.unwrapped, "dt", 1.0)
+        )
+        # 3. the state of the loop
+        self.rng = np.random.default_rng(self.config.seed)
+        self.episodes: list[Episode] = []
+        self.records: list[dict[str, Any]] = []
+        self.model: GPDynamicsModel | None = None
+        self.optimizer: torch.optim.Optimizer | None = None
+        self.iteration = 0
+
+    # -- construction helpers ----------------------------------------------------------
+    def _aug_dim(self) -> int:
+        if self.augment is None:
+            return self.state_dim
+        probe = torch.zeros(1, self.state_dim, dtype=self.dtype)
+        z = self.augment.points(probe)
+        if z.shape[:-1] != (1,) or z.shape[-1] < self.state_dim:
+            raise ValueError(f"augment.points maps `1 x {self.state_dim}` to {tuple(z.shape)}")
+        return z.shape[-1]
+
+    def _features(self, features):
+        if features is None or isinstance(features, Tensor):
+            return features
+        features = list(features)
+        if features and all(isinstance(i, (int, np.integer)) for i in features):
+            features = [list(map(int, features))] * self.state_dim
+        n_in = self.aug_dim + self.action_dim
+        for f in features:
+            if any(int(i) < 0 or int(i) >= n_in for i in f):
+                raise ValueError(f"features {list(f)} out of range for the GP's {n_in} inputs")
+        return [list(map(int, f)) for f in features]
+
+    # -- data ---------------------------------------------------------------------------
+    @property
+    def num_transitions(self) -> int:
+        return sum(e.num_steps for e in self.episodes)
+
+    @property
+    def data_seconds(self) -> float:
+        """Seconds of interaction so far (transitions times ``dt``)."""
+        return self.num_transitions * self.dt
+
+    def dataset(self) -> tuple[Tensor, Tensor]:
+        """The GP's training data from all episodes.
+
+        Returns:
+            ``(inputs, targets)``: `n x (P+F)` rows ``[z(x_t); u_t]`` and `n x D`
+            differences ``x_{t+1} - x_t``.
+        """
+        if not self.episodes:
+            raise RuntimeError("no data yet: run the initial rollouts first")
+        xs = torch.cat([e.states[:-1] for e in self.episodes])
+        xn = torch.cat([e.states[1:] for e in self.episodes])
+        us = torch.cat([e.actions for e in self.episodes])
+        z = xs if self.augment is None else self.augment.points(xs)
+        return torch.cat([z, us], -1), xn - xs
+
+    def _policy_action(self, x: np.ndarray) -> np.ndarray:
+        with torch.no_grad():
+            xt = torch.as_tensor(x, dtype=self.dtype).unsqueeze(0)
+            z = xt if self.augment is None else self.augment.points(xt)
+            if self.policy_dims is not None:
+                z = z[..., self.policy_dims]
+            return self.policy(z).squeeze(0).cpu().numpy()
+
+    def rollout(self, steps: int, random: bool = False, seed: int | None = None) -> Episode:
+        """Run the policy (or random actions) on the environment for ``steps`` steps.
+
+        Args:
+            steps: the most steps (fewer if the episode terminates or is truncated).
+            random: uniform random actions in the action space instead of the policy.
+            seed: the reset seed (drawn from the loop's generator if omitted).
+
+        Returns:
+            The :class:`Episode` (not added to the data; :meth:`learn` does that).
+        """
+        space = self.env.action_space
+        low = np.asarray(space.low, dtype=np.float64)
+        high = np.asarray(space.high, dtype=np.float64)
+        if seed is None:
+            seed = int(self.rng.integers(2**31 - 1))
+        obs, info = self.env.reset(seed=seed)
+        states, actions, true_states = [np.asarray(obs, np.float64)], [], []
+        key = self.config.info_state_key
+        has_true = key is not None and isinstance(info, dict) and key in info
+        if has_true:
+            true_states.append(np.asarray(info[key], np.float64))
+        for _ in range(steps):
+            if random:
+                a = self.rng.uniform(low, high)
+            else:
+                a = self._policy_action(states[-1])
+            a = np.clip(np.asarray(a, np.float64).reshape(self.action_dim), low, high)
+            obs, _, terminated, truncated, info = self.env.step(a.astype(space.dtype))
+            actions.append(a)
+            states.append(np.asarray(obs, np.float64))
+            if has_true:
+                true_states.append(np.asarray(info.get(key, np.full(self.state_dim, np.nan))))
+            if terminated or truncated:
+                break
+        st = torch.as_tensor(np.stack(states), dtype=self.dtype)
+        with torch.no_grad():
+            costs = self.cost(st).to(self.dtype)
+        return Episode(
+            states=st,
+            actions=torch.as_tensor(np.stack(actions), dtype=self.dtype).reshape(
+                -1, self.action_dim
+            ),
+            costs=costs,
+            random=random,
+            seed=seed,
+            true_states=torch.as_tensor(np.stack(true_states), dtype=self.dtype)
+            if has_true
+            else None,
+        )
+
+    # -- model --------------------------------------------------------------------------
+    def fit_model(self) -> GPDynamicsModel:
+        """(Re)fit the GP to all data; hyper-parameters start from the last fit."""
+        X, Y = self.dataset()
+        if self.model is None:
+            self.model = GPDynamicsModel(X, Y, features=self.features)
+        else:
+            self.model.set_train_data(X, Y)
+            if self.config.refit_from_scratch:
+                self.model.initialize_hyperparameters()
+        fit_cfg = dataclasses.replace(self.config.fit, progress=self.config.progress)
+        self.model.fit(fit_cfg)
+        return self.model
+
+    # -- the objective ------------------------------------------------------------------
+    def predict(self, policy: nn.Module | None = None) -> tuple[list[Gaussian], Tensor, Tensor]:
+        """Predicted states and expected costs under the model (differentiable).
+
+        Returns:
+            ``(states, cost_mean, cost_var)``: the ``T + 1`` state distributions and
+            `T+1` tensors ``E[c(x_t)]`` and ``var[c(x_t)]``.
+        """
+        if self.model is None:
+            raise RuntimeError("fit the model first (fit_model)")
+        policy = self.policy if policy is None else policy
+        states = self.propagator.rollout(
+            self.model, policy, self.initial_state, self.horizon, self.augment, self.policy_dims
+        )
+        ec = [self.cost.expected(s) for s in states]
+        return states, torch.stack([e.mean for e in ec]), torch.stack([e.var for e in ec])
+
+    def objective(self) -> Tensor:
+        """``J(theta) / (T+1)``: the predicted expected cost per time step (a scalar)."""
+        return self.predict()[1].mean()
+
+    # -- optimisation -------------------------------------------------------------------
+    def _make_optimizer(self, params: list[Tensor]) -> torch.optim.Optimizer:
+        cfg = self.config
+        if cfg.optimizer == "adam":
+            return torch.optim.Adam(params, lr=cfg.adam_lr)
+        return torch.optim.LBFGS(
+            params,
+            lr=cfg.lbfgs_lr,
+            max_iter=cfg.policy_iterations,
+            max_eval=cfg.policy_max_evals,
+            history_size=cfg.lbfgs_history,
+            tolerance_grad=1e-9,
+            tolerance_change=1e-12,
+            line_search_fn="strong_wolfe",
+        )
+
+    def _optimize_once(self, pbar) -> dict[str, Any]:
+        """One optimisation run from the current parameters; keeps its best point.
+
+        Returns:
+            A dict with ``best`` (objective), ``start``, ``evals``, ``crashed`` and
+            ``message``.
+        """
+        params = _policy_params(self.policy)
+        start_values = _snapshot(params)
+        best = {"value": math.inf, "params": start_values}
+        info: dict[str, Any] = {"evals": 0, "crashed": False, "message": "", "start": math.nan}
+        opt = self._make_optimizer(params)
+        self.optimizer = opt
+
+        def closure() -> Tensor:
+            opt.zero_grad()
+            J = self.objective()
+            if not torch.isfinite(J):
+                raise OptimizationCrash(f"non-finite objective {J.item()}")
+            J.backward()
+            for p in params:
+                if p.grad is not None and not torch.isfinite(p.grad).all():
+                    raise OptimizationCrash("non-finite policy gradient")
+            value = float(J.detach())
+            info["evals"] += 1
+            if info["evals"] == 1:
+                info["start"] = value
+            if value < best["value"]:
+                best["value"] = value
+                best["params"] = _snapshot(params)
+            if pbar is not None:
+                pbar.update(1)
+                pbar.set_postfix(J=f"{best['value']:.4f}")
+            return J
+
+        try:
+            if isinstance(opt, torch.optim.LBFGS):
+                opt.step(closure)
+            else:
+                for _ in range(self.config.policy_iterations):
+                    opt.step(closure)
+        except (OptimizationCrash, RuntimeError, ValueError) as err:
+            if not _is_numerical_failure(err):
+                raise
+            info["crashed"] = True
+            info["message"] = f"{type(err).__name__}: {err}"
+        # keep the best policy seen (the starting one if nothing was evaluated)
+        _restore(params, best["params"])
+        info["best"] = best["value"]
+        return info
+
+    def optimize_policy(self) -> dict[str, Any]:
+        """Optimise the policy (with restarts); the best parameters are kept.
+
+        Returns:
+            A summary: ``objective_before``, ``objective_after``, ``evaluations``,
+            ``crashed``, ``message``, ``seconds``.
+        """
+        from tqdm.auto import tqdm
+
+        cfg = self.config
+        t0 = time.perf_counter()
+        per_run = (
+            cfg.policy_iterations
+            if cfg.optimizer == "adam"
+            else (cfg.policy_max_evals or int(cfg.policy_iterations * 1.25))
+        )
+        pbar = tqdm(
+            total=per_run * (cfg.restarts + 1),
+            desc=f"policy (iteration {self.iteration + 1})",
+            leave=False,
+            disable=not cfg.progress,
+        )
+        params = _policy_params(self.policy)
+        runs = [self._optimize_once(pbar)]
+        best_value, best_params = runs[0]["best"], _snapshot(params)
+        for r in range(cfg.restarts):
+            g = torch.Generator().manual_seed(int(self.rng.integers(2**63 - 1)))
+            if self.restart_init is not None:
+                self.restart_init(self.policy, g)
+            else:
+                with torch.no_grad():
+                    for p in params:
+                        p.add_(cfg.restart_noise * torch.randn(p.shape, generator=g, dtype=p.dtype))
+            info = self._optimize_once(pbar)
+            runs.append(info)
+            logger.info("restart %d: J = %.5f", r + 1, info["best"])
+            if info["best"] < best_value:
+                best_value, best_params = info["best"], _snapshot(params)
+        _restore(params, best_params)
+        pbar.close()
+        crashed = [i for i, r in enumerate(runs) if r["crashed"]]
+        message = "; ".join(f"run {i}: {runs[i]['message']}" for i in crashed)
+        if crashed:
+            logger.warning(
+                "iteration %d: policy optimisation crashed (%s); kept the last good policy "
+                "(J = %.5f)",
+                self.iteration + 1,
+                message,
+                best_value,
+            )
+        return {
+            "objective_before": runs[0]["start"],
+            "objective_after": best_value,
+            "evaluations": sum(r["evals"] for r in runs),
+            "crashed": bool(crashed),
+            "message": message,
+            "seconds": time.perf_counter() - t0,
+        }
+
+    # -- the loop -----------------------------------------------------------------------
+    def initial_data(self) -> None:
+        """The random-action episodes that start the data set."""
+        steps = self.config.initial_rollout_steps or self.horizon
+        for _ in range(self.config.initial_rollouts):
+            ep = self.rollout(steps, random=True)
+            self.episodes.append(ep)
+        logger.info(
+            "%d random rollout(s): %.2f s of data", self.config.initial_rollouts, self.data_seconds
+        )
+
+    def step(self) -> dict[str, Any]:
+        """One iteration: fit, optimise, predict, apply, record. Returns its record."""
+        t0 = time.perf_counter()
+        k = self.iteration + 1
+        data_before = self.data_seconds
+        n_data = self.num_transitions
+        # 1. model
+        t_fit = time.perf_counter()
+        self.fit_model()
+        fit_seconds = time.perf_counter() - t_fit
+        # 2. policy
+        opt = self.optimize_policy()
+        # 3. prediction under the policy that will be applied (before the trial)
+        pred = self._prediction_arrays()
+        # 4. the trial
+        ep = self.rollout(self.horizon)
+        self.episodes.append(ep)
+        incurred = ep.costs
+        record = {
+            "iteration": k,
+            "data_seconds": data_before,
+            "data_seconds_after": self.data_seconds,
+            "num_data": n_data,
+            "predicted_cost": float(np.mean(pred["cost_mean"])),
+            "predicted_cost_std": float(np.sqrt(np.mean(pred["cost_var"]))),
+            "incurred_cost": float(incurred.mean()),
+            "objective_before": opt["objective_before"],
+            "objective_after": opt["objective_after"],
+            "evaluations": opt["evaluations"],
+            "crashed": opt["crashed"],
+            "message": opt["message"] or pred["message"],
+            "fit_seconds": fit_seconds,
+            "optimize_seconds": opt["seconds"],
+            "seconds": time.perf_counter() - t0,
+            "episode_seed": ep.seed,
+            "pred_state_mean": pred["state_mean"],
+            "pred_state_std": pred["state_std"],
+            "pred_cost_mean": pred["cost_mean"],
+            "pred_cost_std": np.sqrt(pred["cost_var"]).tolist(),
+            "actual_states": _to_list(ep.states),
+            "true_states": _to_list(ep.true_states),
+            "incurred_costs": _to_list(incurred),
+        }
+        self.records.append(record)
+        self.iteration = k
+        logger.info(
+            "iteration %d: %.1f s of data, predicted cost %.4f, incurred %.4f%s (%.1f s)",
+            k,
+            data_before,
+            record["predicted_cost"],
+            record["incurred_cost"],
+            " [optimisation crashed]" if record["crashed"] else "",
+            record["seconds"],
+        )
+        return record
+
+    def _prediction_arrays(self) -> dict[str, Any]:
+        D, T = self.state_dim, self.horizon
+        try:
+            with torch.no_grad():
+                states, cm, cv = self.predict()
+            return {
+                "state_mean": torch.stack([s.mean for s in states]).tolist(),
+                "state_std": torch.stack([s.var.clamp_min(0).sqrt() for s in states]).tolist(),
+                "cost_mean": cm.tolist(),
+                "cost_var": cv.clamp_min(0).tolist(),
+                "message": "",
+            }
+        except (RuntimeError, ValueError, torch.linalg.LinAlgError) as err:
+            logger.warning("prediction failed: %s", err)
+            nan = [[math.nan] * D for _ in range(T + 1)]
+            return {
+                "state_mean": nan,
+                "state_std": nan,
+                "cost_mean": [math.nan] * (T + 1),
+                "cost_var": [math.nan] * (T + 1),
+                "message": f"prediction failed: {err}",
+            }
+
+    def learn(
+        self,
+        iterations: int,
+        checkpoint_dir: str | os.PathLike | None = None,
+        recording: str | os.PathLike | Any | None = None,
+        resume: bool = False,
+        state_names: Sequence[str] | None = None,
+        callback: Callable[[PILCO, dict[str, Any]], None] | None = None,
+    ) -> list[dict[str, Any]]:
+        """Run the loop until ``iterations`` iterations are done in total.
+
+        Args:
+            iterations: the total number of learning iterations (trials after the
+                random rollouts); with ``resume`` the ones already done count.
+            checkpoint_dir: where to write a checkpoint after the random rollouts and
+                after every iteration (None: no checkpoints).
+            recording: a ``.rrd`` path or a ``rerun.RecordingStream`` (None: none).
+            resume: continue from the checkpoint in ``checkpoint_dir`` if there is one.
+            state_names: `D` names of the state dimensions for the recording.
+            callback: called as ``callback(learner, record)`` after each iteration,
+                before its checkpoint (it may add entries to ``record``); a true return
+                value stops the loop.
+
+        Returns:
+            The learning curve: one record per iteration (see :meth:`step`).
+        """
+        if iterations < 0:
+            raise ValueError(f"iterations must be non-negative, got {iterations}")
+        if resume:
+            if checkpoint_dir is None:
+                raise ValueError("resume=True needs a checkpoint_dir")
+            if os.path.exists(os.path.join(checkpoint_dir, CHECKPOINT_FILE)):
+                self.resume(checkpoint_dir)
+            else:
+                logger.info("no checkpoint in %s: starting afresh", checkpoint_dir)
+        rec = self._open_recording(recording)
+        if rec is not None:
+            for r in self.records:  # earlier iterations of a resumed run
+                self._log_record(rec, r, state_names)
+        if not self.episodes:
+            self.initial_data()
+            if checkpoint_dir is not None:
+                self.save(checkpoint_dir)
+        while self.iteration < iterations:
+            record = self.step()
+            # the callback may add to the record (e.g. test results) before it is saved
+            stop = bool(callback(self, record)) if callback is not None else False
+            if checkpoint_dir is not None:
+                self.save(checkpoint_dir)
+            if rec is not None:
+                self._log_record(rec, record, state_names)
+            if stop:
+                logger.info("stopped by the callback after iteration %d", self.iteration)
+                break
+        if rec is not None:
+            rec.flush()
+        return self.records
+
+    # -- learning curve -----------------------------------------------------------------
+    def learning_curve(self) -> dict[str, list[float]]:
+        """``data_seconds``, ``predicted`` and ``incurred`` cost per time step, per iteration."""
+        return {
+            "iteration": [r["iteration"] for r in self.records],
+            "data_seconds": [r["data_seconds"] for r in self.records],
+            "data_seconds_after": [r["data_seconds_after"] for r in self.records],
+            "predicted": [r["predicted_cost"] for r in self.records],
+            "incurred": [r["incurred_cost"] for r in self.records],
+            "crashed": [r["crashed"] for r in self.records],
+        }
+
+    # -- recording ----------------------------------------------------------------------
+    @staticmethod
+    def _open_recording(recording):
+        if recording is None:
+            return None
+        if isinstance(recording, (str, os.PathLike)):
+            from torchpilco.logging.rerun import open_recording
+
+            return open_recording(recording)
+        return recording
+
+    def _log_record(self, rec, record: dict[str, Any], state_names) -> None:
+        from torchpilco.logging.rerun import log_iteration, log_learning_curve
+
+        log_iteration(
+            rec,
+            record["iteration"],
+            self.dt,
+            np.asarray(record["pred_state_mean"]),
+            np.asarray(record["pred_state_std"]),
+            np.asarray(record["actual_states"]),
+            np.asarray(record["pred_cost_mean"]),
+            np.asarray(record["pred_cost_std"]),
+            np.asarray(record["incurred_costs"]),
+            names=state_names,
+        )
+        log_learning_curve(
+            rec,
+            record["iteration"],
+            record["data_seconds"],
+            record["predicted_cost"],
+            record["incurred_cost"],
+        )
+
+    # -- checkpoints --------------------------------------------------------------------
+    def state_dict(self) -> dict[str, Any]:
+        """Everything needed to continue the run (plain data and tensors)."""
+        np_state = np.random.get_state(legacy=False)  # noqa: NPY002 (the global state)
+        return {
+            "format_version": _FORMAT_VERSION,
+            "config": self.config.to_dict(),
+            "iteration": self.iteration,
+            "horizon": self.horizon,
+            "dt": self.dt,
+            "state_dim": self.state_dim,
+            "action_dim": self.action_dim,
+            "episodes": [e.to_dict() for e in self.episodes],
+            "records": self.records,
+            "policy": self.policy.state_dict(),
+            "model": None if self.model is None else self.model.state_dict(),
+            "optimizer": None if self.optimizer is None else self.optimizer.state_dict(),
+            "rng": self.rng.bit_generator.state,
+            "torch_rng": torch.get_rng_state(),
+            "numpy_rng": {
+                "bit_generator": np_state["bit_generator"],
+                "key": np_state["state"]["key"].tolist(),
+                "pos": int(np_state["state"]["pos"]),
+                "has_gauss": int(np_state["has_gauss"]),
+                "gauss": float(np_state["gauss"]),
+            },
+        }
+
+    def save(self, checkpoint_dir: str | os.PathLike) -> str:
+        """Write the checkpoint (atomically) and a readable ``learning_curve.json``.
+
+        Returns:
+            The checkpoint file's path.
+        """
+        os.makedirs(checkpoint_dir, exist_ok=True)
+        path = os.path.join(checkpoint_dir, CHECKPOINT_FILE)
+        tmp = path + ".tmp"
+        torch.save(self.state_dict(), tmp)
+        os.replace(tmp, path)
+        curve = {"config": self.config.to_dict(), "dt": self.dt, **self.learning_curve()}
+        curve["records"] = [
+            {k: v for k, v in r.items() if not isinstance(v, list)} for r in self.records
+        ]
+        tmp_json = os.path.join(checkpoint_dir, "learning_curve.json.tmp")
+        with open(tmp_json, "w") as f:
+            json.dump(curve, f, indent=1)
+        os.replace(tmp_json, os.path.join(checkpoint_dir, "learning_curve.json"))
+        return path
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Restore a :meth:`state_dict` into this learner (same env, policy, cost, ...)."""
+        if state.get("format_version") != _FORMAT_VERSION:
+            raise ValueError(f"unknown checkpoint format {state.get('format_version')!r}")
+        for key, mine in (
+            ("horizon", self.horizon),
+            ("state_dim", self.state_dim),
+            ("action_dim", self.action_dim),
+        ):
+            if state[key] != mine:
+                raise ValueError(f"checkpoint has {key} = {state[key]} but this learner has {mine}")
+        self.iteration = int(state["iteration"])
+        self.episodes = [Episode(**e) for e in state["episodes"]]
+        self.records = list(state["records"])
+        self.policy.load_state_dict(state["policy"])
+        if state["model"] is not None:
+            m = state["model"]
+            self.model = GPDynamicsModel(
+                m["train_inputs"], m["train_targets"], features=m["feature_mask"]
+            )
+            self.model.load_state_dict(m)
+            self.model.gp.eval()
+        else:
+            self.model = None
+        if state["optimizer"] is not None:
+            params = _policy_params(self.policy)
+            self.optimizer = self._make_optimizer(params)
+            try:
+                self.optimizer.load_state_dict(state["optimizer"])
+            except (ValueError, KeyError) as err:  # another optimizer type
+                logger.warning("optimizer state not restored: %s", err)
+        self.rng.bit_generator.state = state["rng"]
+        torch.set_rng_state(state["torch_rng"])
+        s = state["numpy_rng"]
+        np.random.set_state(  # noqa: NPY002
+            (
+                s["bit_generator"],
+                np.asarray(s["key"], dtype=np.uint32),
+                s["pos"],
+                s["has_gauss"],
+                s["gauss"],
+            )
+        )
+
+    def resume(self, checkpoint_dir: str | os.PathLike) -> PILCO:
+        """Load the checkpoint in ``checkpoint_dir`` into this learner and return it.
+
+        The learner must be built like the one that wrote it (environment, policy
+        architecture, cost, propagator, horizon); its data, model, policy, optimiser,
+        random-number states and learning curve are replaced by the checkpoint's.
+        """
+        path = os.path.join(checkpoint_dir, CHECKPOINT_FILE)
+        if not os.path.exists(path):
+            raise FileNotFoundError(f"no checkpoint at {path}")
+        state = torch.load(path, weights_only=True)
+        self.load_state_dict(state)
+        logger.info("resumed from %s at iteration %d", path, self.iteration)
+        return self
