@@ -54,6 +54,7 @@ nav:
       - glob:api/features.md
       - glob:api/pilco.md
       - glob:api/logging.md
+      - glob:api/plotting.md
       - glob:api/testing.md
       - glob:api/walkers.md
 
@@ -72,6 +73,12 @@ plugins:
           paths: [.]
           options:
             docstring_style: google
+            docstring_options:
+              # shapes go in backticks in the text, not as types: unannotated
+              # arguments (dtype=None, device=None) are fine
+              warn_missing_types: false
+              # a documented argument that is not in the signature is a bug
+              warn_unknown_params: true
             docstring_section_style: table
             show_source: false
             show_root_heading: true

@@ -137,7 +137,7 @@ def on_page_content(html: str, page: Any, config: Any, files: Files) -> str:
 def on_env(env: Any, config: Any, files: Files) -> Any:
     """Point the marked roles at the documented objects; unknown names stay plain code."""
     pages = [f.page for f in files if f.page is not None and f.page.content]
-    ids = {i for p in pages for i in _OBJECT_ID.findall(p.content)}
+    ids = {i for p in pages for i in _OBJECT_ID.findall(p.content or "")}
 
     def link(m: re.Match[str]) -> str:
         target = _resolve(m.group(1), ids)
@@ -146,8 +146,9 @@ def on_env(env: Any, config: Any, files: Files) -> Any:
         return f'<autoref identifier="{target}" optional>{m.group(2)}</autoref>'
 
     for p in pages:
-        if _ROLE_ID in p.content:
-            p.content = _MARKED.sub(link, p.content)
+        content = p.content or ""
+        if _ROLE_ID in content:
+            p.content = _MARKED.sub(link, content)
     return env
 
 

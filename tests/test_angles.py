@@ -12,6 +12,7 @@ from torchpilco.features import (
     AngleFeatures,
     ChainFeatures,
     LinearFeatures,
+    TrigFeatures,
     augment_angles,
     augment_angles_points,
     gaussian_sin,
@@ -138,15 +139,60 @@ def test_feature_prediction_chains_cross_cov(x4):
     assert_prediction_mc(p, s, f.points(lin.points(s)))
 
 
+def test_trig_features_mc(x4):
+    # sines, cosines and state-times-trig products (x_3 sin x_3 included), jointly exact
+    f = TrigFeatures([0, 2], products=[(2, 0), (1, 3), (3, 3)])
+    assert f.out_dim(4) == 4 + 4 + 6
+    p = f.predict(x4)
+    s = x4.sample(N_MC)
+    assert_prediction_mc(p, s, f.points(s))
+    # the sin/cos part agrees with AngleFeatures to round-off
+    q = AngleFeatures([0, 2]).predict(x4)
+    torch.testing.assert_close(p.mean[:8], q.mean)
+    torch.testing.assert_close(p.cov[:8, :8], q.cov)
+    torch.testing.assert_close(p.cross_cov[:, :8], q.cross_cov)
+
+
+def test_trig_features_compass_gait_hip(x4):
+    # hip height l cos(th_st) and hip velocity l cos(th_st) dth_st (th_st = 0, dth_st = 2)
+    ell = 1.0
+    trig = TrigFeatures([0], products=[(2, 0)], keep_state=False)  # [sin, cos, dth sin, dth cos]
+    hip = ChainFeatures(trig, LinearFeatures(torch.tensor([[0, ell, 0, 0], [0, 0, 0, ell]])))
+    p = hip.predict(x4)
+    s = x4.sample(N_MC)
+    z = hip.points(s)
+    torch.testing.assert_close(z[:, 1], ell * torch.cos(s[:, 0]) * s[:, 2])
+    assert_prediction_mc(p, s, z)
+
+
+def test_trig_features_batch_and_gradcheck():
+    f = TrigFeatures([1], products=[(0, 1)])
+    m = torch.randn(3, 2)
+    S = torch.stack([0.5 * correlated_cov(2, 0.8, seed=i) for i in range(3)])
+    M, V, J = f.moments(m, S)
+    M1, V1, J1 = f.moments(m[2], S[2])
+    torch.testing.assert_close(V[2], V1)
+    torch.testing.assert_close(J[2], J1)
+    mm = torch.tensor([0.3, -0.8], requires_grad=True)
+    A = torch.tensor([[0.7, 0.0], [0.3, 0.5]], requires_grad=True)
+    assert torch.autograd.gradcheck(lambda m, A: f.moments(m, A @ A.mT), (mm, A))
+    with pytest.raises(ValueError, match="pairs"):
+        TrigFeatures(products=[(0, 1, 2)])
+    with pytest.raises(ValueError, match="out of range"):
+        TrigFeatures(products=[(0, 5)]).out_dim(4)
+    with pytest.raises(ValueError, match="no features"):
+        TrigFeatures(keep_state=False)
+
+
 def test_zero_covariance_matches_points(x4):
     x0 = Gaussian(x4.mean, torch.zeros(4, 4))
     y = augment_angles(x0, [0, 1, 2])
     torch.testing.assert_close(y.mean, augment_angles_points(x4.mean, [0, 1, 2]))
     assert y.cov.abs().max() == 0
-    f = AngleFeatures([2], replace=True)
-    p = f.predict(x0)
-    torch.testing.assert_close(p.mean, f.points(x4.mean))
-    assert p.cov.abs().max() == 0 and p.cross_cov.abs().max() == 0
+    for f in (AngleFeatures([2], replace=True), TrigFeatures([1], products=[(3, 0)])):
+        p = f.predict(x0)
+        torch.testing.assert_close(p.mean, f.points(x4.mean))
+        assert p.cov.abs().max() < 1e-15 and p.cross_cov.abs().max() < 1e-15
 
 
 def test_small_variance_is_accurate():

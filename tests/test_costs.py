@@ -20,6 +20,7 @@ from torchpilco.features import (
     AngleFeatures,
     ChainFeatures,
     LinearFeatures,
+    TrigFeatures,
     augment_angles,
 )
 
@@ -44,10 +45,15 @@ def assert_cost_mc(expected: ExpectedCost, c: torch.Tensor, name: str = "", k: f
     var = cc.pow(2).sum() / (n - 1)
     se_mean = var.sqrt() / math.sqrt(n)
     se_var = ((cc.pow(4).mean() - var**2).clamp_min(0) / n).sqrt()
-    for what, a, b, se in (("mean", expected.mean, mu, se_mean), ("var", expected.var, var, se_var)):
+    for what, a, b, se in (
+        ("mean", expected.mean, mu, se_mean),
+        ("var", expected.var, var, se_var),
+    ):
         err = (a.detach() - b).abs().item()
         tol = k * se.item() + 1e-10
-        assert err <= tol, f"{name} {what}: {a.item():.6g} vs MC {b.item():.6g} (err/tol {err / tol:.3g})"
+        assert err <= tol, (
+            f"{name} {what}: {a.item():.6g} vs MC {b.item():.6g} (err/tol {err / tol:.3g})"
+        )
 
 
 def random_psd(k: int, seed: int = 1) -> torch.Tensor:
@@ -57,7 +63,9 @@ def random_psd(k: int, seed: int = 1) -> torch.Tensor:
 
 @pytest.fixture
 def x4() -> Gaussian:
-    return Gaussian(torch.tensor([0.3, -0.6, 0.9, 0.2]), correlated_cov(4, 0.9, [0.4, 0.7, 0.5, 0.9]))
+    return Gaussian(
+        torch.tensor([0.3, -0.6, 0.9, 0.2]), correlated_cov(4, 0.9, [0.4, 0.7, 0.5, 0.9])
+    )
 
 
 @pytest.fixture
@@ -97,7 +105,9 @@ def test_quadratic_cost_mc(x4, samples):
 
 def test_costs_with_angles(x4, samples):
     # the quadratic cost's mean only needs the exact first two moments: exact
-    q = QuadraticCost(target=[0.0, 1.0, -1.0], weight=random_psd(3), dims=[1, 4, 7], angle_dims=[0, 2])
+    q = QuadraticCost(
+        target=[0.0, 1.0, -1.0], weight=random_psd(3), dims=[1, 4, 7], angle_dims=[0, 2]
+    )
     e = q.expected(x4)
     c = q(samples)
     torch.testing.assert_close(e.mean, c.mean(), atol=5 * c.std().item() / 1e3, rtol=0)
@@ -204,11 +214,29 @@ def test_augmented_cost_hip_height(x4, samples):
     hip = ChainFeatures(AngleFeatures([0]), LinearFeatures(torch.tensor([[0, 0, 0, 0, 0, ell]])))
     cost = AugmentedCost(SaturatingCost(target=[ell], weight=[4.0]), hip)
     e = cost.expected(x4)
-    torch.testing.assert_close(cost(samples), 1 - torch.exp(-2.0 * (ell * torch.cos(samples[:, 0]) - ell) ** 2))
+    torch.testing.assert_close(
+        cost(samples), 1 - torch.exp(-2.0 * (ell * torch.cos(samples[:, 0]) - ell) ** 2)
+    )
     # exact for the Gaussian with the exact moments of l cos(th)
     y = hip(x4)
     z = y.sample(N_MC)
     assert_cost_mc(e, cost.base(z))
+
+
+def test_compass_gait_style_cost_exact_sum(x4, samples):
+    # upright hip (y_h = l cos th_st near l) and forward hip velocity dx_h = l cos th dth:
+    # both costs share one feature map, so the sum's cross term is exact
+    ell = 1.0
+    trig = TrigFeatures([0], products=[(2, 0)], keep_state=False)
+    hip = ChainFeatures(trig, LinearFeatures(torch.tensor([[0, ell, 0, 0], [0, 0, 0, ell]])))
+    height = AugmentedCost(SaturatingCost([ell], [4.0], dims=[0]), hip)
+    speed = AugmentedCost(SaturatingCost([1.0], [1.0], dims=[1]), hip)
+    cost = height + 0.5 * speed
+    assert cost.exact_variance
+    e = cost.expected(x4)
+    # exact under the Gaussian with the exact moments of [y_h, dx_h]
+    z = hip(x4).sample(N_MC)
+    assert_cost_mc(e, height.base(z) + 0.5 * speed.base(z))
 
 
 def test_augmented_cost_with_callable(x4, samples):
@@ -269,7 +297,7 @@ def test_gradcheck():
     a = SaturatingCost([0.0, 0.5], random_psd(2), dims=[0, 2])
     b = SaturatingCost([0.2, 0.1, 0.0], [1.0, 0.5, 2.0], angle_dims=[1], dims=[0, 3, 4])
     q = QuadraticCost([0.1, -0.1], random_psd(2, 3), dims=[1, 2])
-    for cost in (a, b, q, a + b, a + 2 * q, q - b):
+    for cost in (a + b, a + 2 * q, q - b):  # every single cost and every cross term
 
         def f(m, A, cost=cost):
             e = cost.expected(Gaussian(m, A @ A.mT, validate=False))

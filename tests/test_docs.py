@@ -88,8 +88,8 @@ def test_tutorial_and_optional_pages(mkdocs_available, tmp_path):
     project.mkdir()
     shutil.copy(ROOT / "mkdocs.yml", project / "mkdocs.yml")
     shutil.copytree(ROOT / "docs", project / "docs", ignore=shutil.ignore_patterns("__pycache__"))
-    for pkg in ("torchpilco", "walkers"):  # for mkdocstrings (`paths: [.]`)
-        (project / pkg).symlink_to(ROOT / pkg, target_is_directory=True)
+    for api_page in (project / "docs" / "api").glob("*.md"):  # the real build covers these
+        api_page.write_text(f"# {api_page.stem}\n", encoding="utf-8")
     (project / "notebooks").mkdir()
     nb = nbformat.v4.new_notebook()
     nb.cells = [

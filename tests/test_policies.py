@@ -70,7 +70,9 @@ def assert_prediction_mc(pred, x_samples, y_samples, k: float = 5.0):
 
 @pytest.fixture
 def x4() -> Gaussian:
-    return Gaussian(torch.tensor([0.3, -0.6, 0.9, 0.2]), correlated_cov(4, 0.9, [0.4, 0.7, 0.5, 0.9]))
+    return Gaussian(
+        torch.tensor([0.3, -0.6, 0.9, 0.2]), correlated_cov(4, 0.9, [0.4, 0.7, 0.5, 0.9])
+    )
 
 
 # -- saturation -------------------------------------------------------------------------
@@ -107,7 +109,9 @@ def test_saturation_gradcheck():
     m = torch.tensor([0.3, -0.8], requires_grad=True)
     A = torch.tensor([[0.7, 0.0], [0.4, 0.5]], requires_grad=True)
     u_max = torch.tensor([2.0, 0.5], requires_grad=True)
-    assert torch.autograd.gradcheck(lambda m, A, u: saturation_moments(m, A @ A.mT, u), (m, A, u_max))
+    assert torch.autograd.gradcheck(
+        lambda m, A, u: saturation_moments(m, A @ A.mT, u), (m, A, u_max)
+    )
 
 
 # -- linear policy ----------------------------------------------------------------------

@@ -79,7 +79,8 @@ def uncertainty_propagation_demo(
 
     Args:
         num_train: training points of the nonlinear function (noise std 0.02).
-        input_mean, input_std: the Gaussian input ``p(x)``.
+        input_mean: mean of the Gaussian input ``p(x)``.
+        input_std: standard deviation of the Gaussian input ``p(x)``.
         num_mc: Monte Carlo samples of the true predictive distribution.
         num_particles: particles of :class:`~torchpilco.ParticleSampling`.
         seed: random seed of data and samples.
@@ -158,7 +159,10 @@ def plot_uncertainty_propagation(result: UncertaintyPropagationResult, path=None
     # the GP and its training data
     ax_gp.fill_between(grid, fm - 2 * fs, fm + 2 * fs, color="0.85", label="GP 95% band")
     ax_gp.plot(grid, fm, color="k", lw=1.5, label="GP mean")
-    ax_gp.plot(result.train_x, result.train_y, "o", color="tab:blue", ms=5, label="training data")
+    if result.train_x is not None and result.train_y is not None:
+        ax_gp.plot(
+            result.train_x, result.train_y, "o", color="tab:blue", ms=5, label="training data"
+        )
     with torch.enable_grad():
         from torchpilco.propagation.linearization import posterior_mean_jacobian
 

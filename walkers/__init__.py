@@ -3,4 +3,6 @@
 This package does not import torchpilco.
 """
 
-__all__: list[str] = []
+from walkers.compass_gait import CompassGaitEnv, CompassGaitParams
+
+__all__ = ["CompassGaitEnv", "CompassGaitParams"]

@@ -173,6 +173,10 @@ class _CostArithmetic:
 class _QuadraticFormCost(_CostArithmetic, Cost):
     """Shared part of costs built on ``(y - z)^T W (y - z)`` of selected features ``y``."""
 
+    target: Tensor
+    weight: Tensor
+    factor: Tensor
+
     def __init__(
         self,
         target: Tensor | Sequence[float],
@@ -248,7 +252,10 @@ class _QuadraticFormCost(_CostArithmetic, Cost):
         """Mean `... x K` of ``y - z`` and covariance `... x K x K` of ``y``."""
         union = self.angle_dims if union is None else union
         y = augment_angles(x, union)
-        idx = torch.tensor(self._feature_index(x.dim, union), dtype=torch.long, device=x.device)
+        index = self._feature_index(x.dim, union)
+        if index == list(range(y.dim)):  # all features in order: no gather
+            return y.mean - self.target.to(y.mean), y.cov
+        idx = torch.tensor(index, dtype=torch.long, device=x.device)
         r = y.mean[..., idx] - self.target.to(y.mean)
         return r, y.cov[..., idx[:, None], idx[None, :]]
 

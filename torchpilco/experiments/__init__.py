@@ -18,7 +18,16 @@ import os
 from dataclasses import dataclass, field
 from typing import Any
 
-__all__ = ["PROPAGATORS", "ExperimentResult", "make_propagator", "write_json"]
+import numpy as np
+
+__all__ = [
+    "PROPAGATORS",
+    "ExperimentResult",
+    "make_propagator",
+    "recording_path",
+    "summarize",
+    "write_json",
+]
 
 #: the propagators an experiment can name
 PROPAGATORS = ("moment_matching", "particles", "linearization")
@@ -47,10 +56,12 @@ def make_propagator(name: str, num_particles: int = 200, seed: int = 0):
 
 
 def recording_path(out: str, recording: str | None) -> str | None:
-    """The ``.rrd`` path of a run: ``recording``, else ``<out>/run.rrd``; ``"none"``: no file."""
-    if recording is not None and recording.lower() in ("", "none", "off"):
+    """The ``.rrd`` path of a run: ``"auto"`` (or None) gives ``<out>/run.rrd``, ``"none"`` no file."""
+    if recording is None or recording.strip().lower() == "auto":
+        return os.path.join(out, "run.rrd")
+    if recording.strip().lower() in ("", "none", "off"):
         return None
-    return recording if recording is not None else os.path.join(out, "run.rrd")
+    return recording
 
 
 @dataclass
@@ -90,3 +101,26 @@ def write_json(path: str, data: dict[str, Any]) -> None:
 
     with open(path, "w") as f:
         json.dump(clean(data), f, indent=1)
+
+
+def summarize(task: str, config, learner) -> ExperimentResult:
+    """Summary of a finished run from its records (their ``solved`` flags), written to JSON."""
+    records = learner.records
+    solved = [r for r in records if r.get("solved")]
+    solved_at = solved[0]["data_seconds_after"] if solved else math.nan
+    times = [r["seconds"] for r in records]
+    summary = {
+        "task": task,
+        "config": dict(vars(config)),
+        "solved": bool(solved),
+        "solved_at_seconds": solved_at,
+        "iterations": learner.iteration,
+        "data_seconds": learner.data_seconds,
+        "seconds_per_iteration": float(np.mean(times)) if times else math.nan,
+        "learning_curve": learner.learning_curve(),
+        "solved_per_iteration": [bool(r.get("solved")) for r in records],
+        "test_mean_returns": [r.get("test_mean_return") for r in records],
+        "crashed": [r["crashed"] for r in records],
+    }
+    write_json(os.path.join(config.out, "summary.json"), summary)
+    return ExperimentResult(learner, records, bool(solved), solved_at, summary)

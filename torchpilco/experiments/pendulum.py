@@ -22,7 +22,6 @@ Setup (all in :class:`PendulumConfig`):
 from __future__ import annotations
 
 import math
-import os
 from dataclasses import dataclass
 
 import numpy as np
@@ -32,7 +31,7 @@ from torchpilco.experiments import (
     ExperimentResult,
     make_propagator,
     recording_path,
-    write_json,
+    summarize,
 )
 
 __all__ = ["PendulumConfig", "make_env", "make_learner", "evaluate", "run", "STATE_NAMES"]
@@ -50,7 +49,7 @@ class PendulumConfig:
         propagator: ``"moment_matching"``, ``"particles"`` or ``"linearization"``.
         num_particles: particles for ``"particles"``.
         out: output folder (checkpoint, learning curve, summary).
-        recording: ``.rrd`` path (default ``<out>/run.rrd``; ``"none"``: no recording).
+        recording: ``.rrd`` path; ``"auto"``: ``<out>/run.rrd``; ``"none"``: no recording.
         resume: continue from the checkpoint in ``out``.
         progress: progress bars.
         dt: seconds per step (``Pendulum-v1``'s 0.05).
@@ -78,7 +77,7 @@ class PendulumConfig:
     propagator: str = "moment_matching"
     num_particles: int = 200
     out: str = "runs/pendulum"
-    recording: str | None = None
+    recording: str = "auto"
     resume: bool = False
     progress: bool = True
     dt: float = 0.05
@@ -275,26 +274,3 @@ def run(config: PendulumConfig) -> ExperimentResult:
         callback=after,
     )
     return summarize("pendulum", config, learner)
-
-
-def summarize(task: str, config, learner) -> ExperimentResult:
-    """Summary of a finished run from its records (their ``solved`` flags), written to JSON."""
-    records = learner.records
-    solved = [r for r in records if r.get("solved")]
-    solved_at = solved[0]["data_seconds_after"] if solved else math.nan
-    times = [r["seconds"] for r in records]
-    summary = {
-        "task": task,
-        "config": dict(vars(config)),
-        "solved": bool(solved),
-        "solved_at_seconds": solved_at,
-        "iterations": learner.iteration,
-        "data_seconds": learner.data_seconds,
-        "seconds_per_iteration": float(np.mean(times)) if times else math.nan,
-        "learning_curve": learner.learning_curve(),
-        "solved_per_iteration": [bool(r.get("solved")) for r in records],
-        "test_mean_returns": [r.get("test_mean_return") for r in records],
-        "crashed": [r["crashed"] for r in records],
-    }
-    write_json(os.path.join(config.out, "summary.json"), summary)
-    return ExperimentResult(learner, records, bool(solved), solved_at, summary)

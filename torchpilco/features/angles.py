@@ -42,6 +42,7 @@ __all__ = [
     "AngleFeatures",
     "LinearFeatures",
     "ChainFeatures",
+    "TrigFeatures",
 ]
 
 
@@ -99,15 +100,16 @@ def _check_gaussian(x: object, name: str = "x") -> Gaussian:
 # moment formulas
 # --------------------------------------------------------------------------------------
 def _sinusoid_moments(
-    mean: Tensor, cov: Tensor, index: Tensor, phase: Tensor
+    mean: Tensor, cov: Tensor, index: Tensor | None = None, phase: Tensor | None = None
 ) -> tuple[Tensor, Tensor, Tensor]:
     """Moments of ``f_k = sin(x_{i_k} + phi_k)`` for ``x ~ N(mean, cov)``.
 
     Args:
         mean: `... x d`.
         cov: `... x d x d`.
-        index: `K` long tensor of input dimensions ``i_k`` (repeats allowed).
-        phase: `K` phases ``phi_k`` (``0`` for sin, ``pi/2`` for cos).
+        index: `K` long tensor of input dimensions ``i_k`` (repeats allowed); all
+            ``d`` dimensions in order if None.
+        phase: `K` phases ``phi_k`` (``0`` for sin, ``pi/2`` for cos); zeros if None.
 
     Returns:
         ``(M, V, g)``: mean `... x K`, covariance `... x K x K` and
@@ -115,8 +117,10 @@ def _sinusoid_moments(
         ``cov[x, f] = cov[:, index] * g`` (Stein's lemma).
     """
     # 1. moments of the selected inputs, shifted by the phases
-    a = mean[..., index] + phase  # ... x K
-    s = cov[..., index[:, None], index[None, :]]  # ... x K x K
+    a = mean if index is None else mean[..., index]  # ... x K
+    if phase is not None:
+        a = a + phase
+    s = cov if index is None else cov[..., index[:, None], index[None, :]]  # ... x K x K
     s_d = s.diagonal(dim1=-2, dim2=-1)
     e = torch.exp(-0.5 * s_d)
     # 2. E[f] and the expected derivative
@@ -143,10 +147,7 @@ def gaussian_sin(mean: Tensor, cov: Tensor) -> tuple[Tensor, Tensor, Tensor]:
         and `... x d x d` (rows index ``x``, columns ``sin x``).
     """
     _check_mean_cov(mean, cov)
-    d = mean.shape[-1]
-    index = torch.arange(d, device=mean.device)
-    phase = torch.zeros(d, dtype=mean.dtype, device=mean.device)
-    M, V, g = _sinusoid_moments(mean, cov, index, phase)
+    M, V, g = _sinusoid_moments(mean, cov)
     return M, V, cov * g.unsqueeze(-2)
 
 
@@ -367,6 +368,9 @@ class LinearFeatures(FeatureMap):
         b: `K` offset (zeros if omitted).
     """
 
+    A: Tensor
+    b: Tensor
+
     def __init__(self, A: Tensor, b: Tensor | None = None) -> None:
         super().__init__()
         A = torch.as_tensor(A)
@@ -436,3 +440,137 @@ class ChainFeatures(FeatureMap):
             mean, cov, J_f = f.moments(mean, cov)
             J = J_f if J is None else J @ J_f
         return mean, cov, J
+
+
+class TrigFeatures(FeatureMap):
+    """``[x; sin x_I; cos x_I; x_j sin x_i; x_j cos x_i for (j, i) in products]``, exactly.
+
+    Products of a state and the sine or cosine of an angle appear in velocities of
+    points on a linkage, e.g. the compass gait's hip velocity
+    ``dx_h = l cos(th_st) dth_st``. Every feature has the form
+    ``f = Re[(a^T x + c) exp(i (t^T x - phi))]``, and for ``x ~ N(mu, S)``, with
+    ``psi(s) = exp(i s^T mu - s^T S s / 2)``,
+
+        E[(a^T x + c) e^{i s^T x}] = psi(s) (a^T mu + c + i a^T S s)
+        E[(a^T x + c)(b^T x + d) e^{i s^T x}] = psi(s) [(a^T mu + c + i a^T S s)(b^T mu + d + i b^T S s) + a^T S b]
+
+    give the exact mean and covariance (products of two features use
+    ``Re z Re w = Re(z w + z conj(w)) / 2``), and ``J = E[df/dx]^T`` gives
+    ``cov[x, f] = S J`` (Stein's lemma).
+
+    Args:
+        angle_dims: the angles ``I`` whose sine and cosine are features.
+        products: pairs ``(j, i)``: the features ``x_j sin x_i`` and ``x_j cos x_i``.
+        keep_state: start the output with ``x`` itself.
+
+    Example (the compass gait: hip height ``l cos th`` and velocity ``l cos th dth``):
+        >>> import torch
+        >>> from torchpilco.features import ChainFeatures, LinearFeatures, TrigFeatures
+        >>> trig = TrigFeatures([0], products=[(2, 0)])  # [x(4), sin, cos, dth sin, dth cos]
+        >>> hip = ChainFeatures(trig, LinearFeatures(torch.tensor([[0, 0, 0, 0, 0, 1.0, 0, 0],
+        ...                                                        [0, 0, 0, 0, 0, 0, 0, 1.0]])))
+    """
+
+    def __init__(
+        self,
+        angle_dims: Sequence[int] | Tensor = (),
+        products: Sequence[tuple[int, int]] = (),
+        keep_state: bool = True,
+    ) -> None:
+        super().__init__()
+        self.angle_dims = _check_index(angle_dims, None, "angle_dims")
+        pairs = []
+        for pair in products:
+            pair = tuple(pair)
+            if len(pair) != 2:
+                raise ValueError(f"products must be pairs (j, i), got {pair!r}")
+            j, i = (_check_index([k], None, "products")[0] for k in pair)
+            pairs.append((j, i))
+        self.products = pairs
+        self.keep_state = bool(keep_state)
+        if not (self.keep_state or self.angle_dims or self.products):
+            raise ValueError(
+                "TrigFeatures has no features: give angle_dims, products or keep_state"
+            )
+
+    def extra_repr(self) -> str:
+        return (
+            f"angle_dims={self.angle_dims}, products={self.products}, keep_state={self.keep_state}"
+        )
+
+    def out_dim(self, in_dim: int) -> int:
+        used = self.angle_dims + [k for p in self.products for k in p]
+        _check_index(sorted(set(used)), in_dim, "angle_dims/products")
+        return (
+            (in_dim if self.keep_state else 0) + 2 * len(self.angle_dims) + 2 * len(self.products)
+        )
+
+    def points(self, x: Tensor) -> Tensor:
+        self.out_dim(x.shape[-1])
+        parts = [x] if self.keep_state else []
+        a = x[..., self.angle_dims]
+        parts += [torch.sin(a), torch.cos(a)]
+        for j, i in self.products:
+            parts += [x[..., j : j + 1] * torch.sin(x[..., i : i + 1])]
+            parts += [x[..., j : j + 1] * torch.cos(x[..., i : i + 1])]
+        return torch.cat(parts, dim=-1)
+
+    def _terms(self, d: int, dtype, device) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+        """``(a, c, t, phi)`` of every feature: `K x d`, `K`, `K x d`, `K`."""
+        eye = torch.eye(d, dtype=dtype, device=device)
+        zero = torch.zeros(d, dtype=dtype, device=device)
+        rows = []  # (a, c, t, phi)
+        if self.keep_state:
+            rows += [(eye[k], 0.0, zero, 0.0) for k in range(d)]
+        rows += [(zero, 1.0, eye[i], math.pi / 2) for i in self.angle_dims]
+        rows += [(zero, 1.0, eye[i], 0.0) for i in self.angle_dims]
+        for j, i in self.products:
+            rows += [(eye[j], 0.0, eye[i], math.pi / 2), (eye[j], 0.0, eye[i], 0.0)]
+        a = torch.stack([r[0] for r in rows])
+        t = torch.stack([r[2] for r in rows])
+        c = torch.tensor([r[1] for r in rows], dtype=dtype, device=device)
+        phi = torch.tensor([r[3] for r in rows], dtype=dtype, device=device)
+        return a, c, t, phi
+
+    def moments(self, mean: Tensor, cov: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+        _check_mean_cov(mean, cov)
+        d = mean.shape[-1]
+        self.out_dim(d)
+        a, c, t, phi = self._terms(d, mean.dtype, mean.device)
+        cdt = torch.complex128 if mean.dtype == torch.float64 else torch.complex64
+        K = a.shape[0]
+        batch = mean.shape[:-1]
+
+        def psi(s: Tensor) -> Tensor:
+            """``exp(i s^T mu - s^T S s / 2)`` for frequencies `... x P x d` -> `... x P`."""
+            Ss = torch.einsum("...pd,...de->...pe", s, cov)
+            return torch.polar(torch.exp(-0.5 * (Ss * s).sum(-1)), (s * mean.unsqueeze(-2)).sum(-1))
+
+        # 1. means: Re[e^{-i phi} psi(t) (a^T mu + c + i a^T S t)]
+        aS = torch.einsum("kd,...de->...ke", a, cov)  # ... x K x d
+        am = mean @ a.mT + c  # ... x K
+        aSt = aS @ t.mT  # ... x K x K, [k, l] = a_k^T S t_l
+        t_b = t.expand(*batch, K, d)
+        rot = torch.polar(torch.ones_like(phi), -phi)
+        first = rot * psi(t_b) * torch.complex(am, aSt.diagonal(dim1=-2, dim2=-1))
+        M = first.real
+        # 2. second moments: Re z_k Re z_l = Re(z_k z_l + z_k conj(z_l)) / 2, i.e. the
+        #    frequencies t_k + t_l and t_k - t_l with phases phi_k +- phi_l
+        aSa = (aS @ a.mT).to(cdt)  # ... x K x K
+        second = torch.zeros_like(aSa.real)
+        for sign in (1.0, -1.0):
+            s_kl = t.unsqueeze(-2) + sign * t.unsqueeze(-3)  # K x K x d, [k, l] = t_k +- t_l
+            ps = psi(s_kl.reshape(K * K, d).expand(*batch, K * K, d)).reshape(*batch, K, K)
+            # a_k^T S s_kl = (a_k^T S t_k') terms: [k, l] -> aSt[k, k] +- aSt[k, l]
+            ak = aSt.diagonal(dim1=-2, dim2=-1).unsqueeze(-1) + sign * aSt  # a_k^T S s_kl
+            al = aSt.mT + sign * aSt.diagonal(dim1=-2, dim2=-1).unsqueeze(-2)  # a_l^T S s_kl
+            uk = torch.complex(am.unsqueeze(-1).expand_as(ak), ak)
+            ul = torch.complex(am.unsqueeze(-2).expand_as(al), al)
+            ph = phi.unsqueeze(-1) + sign * phi.unsqueeze(-2)
+            G = ps * (uk * ul + aSa)
+            second = second + 0.5 * (torch.polar(torch.ones_like(ph), -ph) * G).real
+        V = second - M.unsqueeze(-1) * M.unsqueeze(-2)
+        # 3. expected Jacobian: Re[e^{-i phi} psi(t) (a + i t (a^T mu + c + i a^T S t))]
+        u_t = torch.complex(am, aSt.diagonal(dim1=-2, dim2=-1)).unsqueeze(-1)  # ... x K x 1
+        J = (rot * psi(t_b)).unsqueeze(-1) * (a.to(cdt) + 1j * t.to(cdt) * u_t)  # ... x K x d
+        return M, 0.5 * (V + V.mT), J.real.mT

@@ -138,6 +138,10 @@ class GPDynamicsModel(nn.Module):
         >>> mean, var = model.posterior(X[:5])  # doctest: +SKIP
     """
 
+    feature_mask: Tensor
+    train_inputs: Tensor
+    train_targets: Tensor
+
     def __init__(
         self,
         train_inputs: Tensor,

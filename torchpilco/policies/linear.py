@@ -9,7 +9,7 @@ from torch import Tensor, nn
 
 from torchpilco.distributions import Gaussian, Prediction
 from torchpilco.policies.base import Policy
-from torchpilco.policies.saturation import as_max_action, saturate, saturate_points
+from torchpilco.policies.saturation import _saturate, _squash, as_max_action
 
 __all__ = ["LinearPolicy"]
 
@@ -71,6 +71,8 @@ class LinearPolicy(Policy):
         generator: random-number generator of the initialisation.
     """
 
+    max_action: Tensor | None
+
     def __init__(
         self,
         state_dim: int,
@@ -96,7 +98,7 @@ class LinearPolicy(Policy):
         """Actions `... x F` for states `... x D`."""
         _check_points(self, x, self.weight)
         u = x @ self.weight.mT + self.bias
-        return u if self.max_action is None else saturate_points(u, self.max_action)
+        return u if self.max_action is None else _squash(u, self.max_action)
 
     def predict(self, x: Gaussian) -> Prediction:
         """The action's moments for ``x ~ N(m, S)`` (mean `... x D`).
@@ -108,7 +110,7 @@ class LinearPolicy(Policy):
         _check_state(self, x, self.weight)
         A = self.weight
         pre = Prediction(x.mean @ A.mT + self.bias, A @ x.cov @ A.mT, x.cov @ A.mT)
-        return pre if self.max_action is None else saturate(pre, self.max_action)
+        return pre if self.max_action is None else _saturate(pre, self.max_action)
 
     def extra_repr(self) -> str:
         bound = None if self.max_action is None else self.max_action.tolist()

@@ -36,7 +36,7 @@ from torchpilco.distributions import Gaussian, Prediction
 from torchpilco.features.angles import FeatureMap
 from torchpilco.policies.base import Policy
 from torchpilco.policies.linear import _check_dims, _check_points, _check_state
-from torchpilco.policies.saturation import as_max_action, saturate, saturate_points
+from torchpilco.policies.saturation import _saturate, _squash, as_max_action
 from torchpilco.propagation.moment_matching import se_moments
 
 __all__ = ["RBFPolicy"]
@@ -104,6 +104,8 @@ class RBFPolicy(Policy):
         >>> pi.num_parameters
         254
     """
+
+    max_action: Tensor | None
 
     def __init__(
         self,
@@ -206,7 +208,7 @@ class RBFPolicy(Policy):
         _check_points(self, x, self.centres)
         y = x if self.features is None else self.features.points(x)
         u = self.network(y)
-        return u if self.max_action is None else saturate_points(u, self.max_action)
+        return u if self.max_action is None else _squash(u, self.max_action)
 
     def predict(self, x: Gaussian) -> Prediction:
         """Exact moments of the action for a Gaussian state.
@@ -248,7 +250,7 @@ class RBFPolicy(Policy):
             cross = y.cross_cov @ _rbf_gain(m, S, self.centres, self.weights, inv_l2)
         pre = Prediction(mean, cov, cross)
         # 4. the saturation
-        return pre if self.max_action is None else saturate(pre, self.max_action)
+        return pre if self.max_action is None else _saturate(pre, self.max_action)
 
     def _predict_batch(self, x: Gaussian) -> Prediction:
         batch = x.batch_shape

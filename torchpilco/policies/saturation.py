@@ -77,7 +77,11 @@ def saturate_points(u: Tensor, max_action: float | Sequence[float] | Tensor) -> 
     """
     if not isinstance(u, Tensor) or u.dim() < 1:
         raise TypeError("u must be a `... x F` torch.Tensor")
-    u_max = as_max_action(max_action, u.shape[-1], u.dtype, u.device)
+    return _squash(u, as_max_action(max_action, u.shape[-1], u.dtype, u.device))
+
+
+def _squash(u: Tensor, u_max: Tensor) -> Tensor:
+    """:func:`saturate_points` for a validated `F` tensor ``u_max``."""
     return u_max * (9.0 * torch.sin(u) + torch.sin(3.0 * u)) / 8.0
 
 
@@ -96,21 +100,26 @@ def saturation_moments(
         ``g = E[du/du']`` so that ``cov[u', u] = S diag(g)``.
     """
     _check_mean_cov(mean, cov, "u'")
+    u_max = as_max_action(max_action, mean.shape[-1], mean.dtype, mean.device)
+    return _saturation_moments(mean, cov, u_max)
+
+
+def _saturation_moments(mean: Tensor, cov: Tensor, u_max: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+    """:func:`saturation_moments` for a validated `F` tensor ``u_max``."""
     F = mean.shape[-1]
-    u_max = as_max_action(max_action, F, mean.dtype, mean.device)
     # 1. the augmented vector v = [u'; 3u'] with covariance P S P^T
     mean_v = torch.cat([mean, 3.0 * mean], dim=-1)
     cov_v = torch.cat([torch.cat([cov, 3.0 * cov], -1), torch.cat([3.0 * cov, 9.0 * cov], -1)], -2)
     # 2. exact moments of sin v
-    index = torch.arange(2 * F, device=mean.device)
-    phase = torch.zeros(2 * F, dtype=mean.dtype, device=mean.device)
-    M_v, V_v, g_v = _sinusoid_moments(mean_v, cov_v, index, phase)
-    # 3. u = B sin v with B = u_max [9/8 I, 1/8 I]
-    B = torch.cat([torch.diag(u_max * 9.0 / 8.0), torch.diag(u_max / 8.0)], dim=-1)  # F x 2F
-    mean_u = M_v @ B.mT
-    cov_u = B @ V_v @ B.mT
+    M_v, V_v, g_v = _sinusoid_moments(mean_v, cov_v)
+    # 3. u = b (9 sin u' + sin 3u') with b = u_max / 8, in blocks of V_v
+    b = u_max / 8.0
+    mean_u = b * (9.0 * M_v[..., :F] + M_v[..., F:])
+    V11, V12 = V_v[..., :F, :F], V_v[..., :F, F:]
+    V21, V22 = V_v[..., F:, :F], V_v[..., F:, F:]
+    cov_u = (b.unsqueeze(-1) * b) * (81.0 * V11 + 9.0 * (V12 + V21) + V22)
     # 4. expected derivative: d sin(3u')/du' = 3 cos(3u')
-    g = u_max * (9.0 * g_v[..., :F] + 3.0 * g_v[..., F:]) / 8.0
+    g = b * (9.0 * g_v[..., :F] + 3.0 * g_v[..., F:])
     return mean_u, 0.5 * (cov_u + cov_u.mT), g
 
 
@@ -128,10 +137,14 @@ def saturate(x: Gaussian | Prediction, max_action: float | Sequence[float] | Ten
         ``cov[u', u]`` (`F x F`) for a Gaussian input and ``cov[x, u]`` (`D x F`)
         for a Prediction input.
     """
-    if isinstance(x, Prediction):
-        mean_u, cov_u, g = saturation_moments(x.mean, x.cov, max_action)
-        return Prediction(mean_u, cov_u, x.cross_cov * g.unsqueeze(-2))
-    if not isinstance(x, Gaussian):
+    if not isinstance(x, (Gaussian, Prediction)):
         raise TypeError(f"saturate expects a Gaussian or a Prediction, got {type(x).__name__}")
-    mean_u, cov_u, g = saturation_moments(x.mean, x.cov, max_action)
-    return Prediction(mean_u, cov_u, x.cov * g.unsqueeze(-2))
+    _check_mean_cov(x.mean, x.cov, "u'")
+    return _saturate(x, as_max_action(max_action, x.mean.shape[-1], x.mean.dtype, x.mean.device))
+
+
+def _saturate(x: Gaussian | Prediction, u_max: Tensor) -> Prediction:
+    """:func:`saturate` for a validated `F` tensor ``u_max``."""
+    mean_u, cov_u, g = _saturation_moments(x.mean, x.cov, u_max)
+    C = x.cross_cov if isinstance(x, Prediction) else x.cov
+    return Prediction(mean_u, cov_u, C * g.unsqueeze(-2))

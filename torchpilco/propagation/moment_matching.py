@@ -82,17 +82,24 @@ def _chunk_size(n: int, num_pairs: int) -> int:
     return max(1, min(num_pairs, _CHUNK_BYTES // max(1, 8 * n * n)))
 
 
-def _pair_log_q(
+def _pair_factors(
     m: Tensor, S: Tensor, X: Tensor, iL: Tensor, alpha2: Tensor, a: Tensor, b: Tensor
-) -> tuple[Tensor, dict[str, Tensor]]:
-    """``log Q_ab`` for a chunk of target pairs, without any `n x n x D` tensor.
+) -> dict[str, Tensor]:
+    """The factors of ``Q_ab`` for a chunk of target pairs (math.md Sec. 2).
+
+    ``Q_ab,ij = ea_i eb_j exp(M'_ij)``, where ``M'_ij = A_i T B_j^T - a_i/2 - b_j/2 <= 0``
+    (Cauchy-Schwarz, ``T`` is PSD), with ``A = nu Lambda_a^-1``, ``B = nu Lambda_b^-1``,
+    ``a_i = A_i T A_i^T``, ``b_j = B_j T B_j^T``, so that ``exp(M')`` never overflows and
+    the only `K x n x n` work is one product, one ``exp`` and products with vectors.
+    No `n x n x D` tensor is built.
 
     Args:
         m: `D`, S: `D x D`, X: `n x D`, iL: `E x D`, alpha2: `E`.
         a, b: `K` target indices of the chunk's pairs.
 
     Returns:
-        ``log Q`` `K x n x n` and the intermediates that the backward pass reuses.
+        A dict with ``Aaug``, ``Baug`` (`K x n x (D+2)`, ``M' = Aaug Baug^T``), ``log_ea``,
+        ``log_eb`` (`K x n`) and the intermediates that the backward pass reuses.
     """
     D = m.shape[-1]
     eye = torch.eye(D, dtype=m.dtype, device=m.device)
@@ -107,18 +114,40 @@ def _pair_log_q(
     sS = s.unsqueeze(-1) * S  # K x D x D, s S
     T = S - sS.mT @ Ci @ sS
     logdet = 2 * LC.diagonal(dim1=-2, dim2=-1).log().sum(-1)
-    # 2. z_ij = A_i + B_j with A = nu Lambda_a^-1, B = nu Lambda_b^-1
+    # 2. z_ij = A_i + B_j; 1/2 z^T T z = a_i/2 + b_j/2 + A_i T B_j^T
     A = nu.unsqueeze(0) * iLa.unsqueeze(1)  # K x n x D
     Bm = nu.unsqueeze(0) * iLb.unsqueeze(1)
     AT = A @ T
-    BT = Bm @ T
-    # 3. log Q_ij = log k_a(x_i, m) + log k_b(x_j, m) - 1/2 log|R| + 1/2 z_ij^T T z_ij
-    ra = -0.5 * (nu.unsqueeze(0) * A).sum(-1) + 0.5 * (AT * A).sum(-1)
-    rb = -0.5 * (nu.unsqueeze(0) * Bm).sum(-1) + 0.5 * (BT * Bm).sum(-1)
+    qa = (AT * A).sum(-1)  # K x n, a_i
+    qb = ((Bm @ T) * Bm).sum(-1)
+    # 3. log Q_ij = const + log ea_i + log eb_j + M'_ij, with
+    #    log ea_i = -1/2 nu_i^T Lambda_a^-1 nu_i + a_i (and likewise b)
     const = alpha2[a].log() + alpha2[b].log() - 0.5 * logdet
-    log_q = const[:, None, None] + ra.unsqueeze(-1) + rb.unsqueeze(-2) + AT @ Bm.mT
-    aux = {"nu": nu, "lam": lam, "s": s, "Ci": Ci, "T": T, "iLa": iLa, "iLb": iLb}
-    return log_q, aux
+    log_ea = const.unsqueeze(-1) - 0.5 * (nu.unsqueeze(0) * A).sum(-1) + qa
+    log_eb = -0.5 * (nu.unsqueeze(0) * Bm).sum(-1) + qb
+    ones = torch.ones_like(qa).unsqueeze(-1)
+    Aaug = torch.cat([AT, -0.5 * qa.unsqueeze(-1), ones], -1)
+    Baug = torch.cat([Bm, ones, -0.5 * qb.unsqueeze(-1)], -1)
+    return {
+        "Aaug": Aaug, "Baug": Baug, "log_ea": log_ea, "log_eb": log_eb,
+        "nu": nu, "lam": lam, "s": s, "Ci": Ci, "T": T, "iLa": iLa, "iLb": iLb,
+    }  # fmt: skip
+
+
+def _exp_M(f: dict[str, Tensor]) -> Tensor:
+    """`K x n x n` ``exp(M')``, every entry in ``[0, 1]``."""
+    return torch.exp(f["Aaug"] @ f["Baug"].mT)
+
+
+def _weights(f: dict[str, Tensor]) -> tuple[Tensor, Tensor]:
+    """``ea``, ``eb`` (`K x n`); a far-away input could overflow them: then say so."""
+    big = 700.0
+    if f["log_ea"].detach().max() > big or f["log_eb"].detach().max() > big:
+        raise ValueError(
+            "moment matching: the input distribution lies more than ~35 length-scales from "
+            "the training data (exp overflow); check the input mean and the model's units"
+        )
+    return f["log_ea"].exp(), f["log_eb"].exp()
 
 
 def _pair_moments_plain(
@@ -133,16 +162,18 @@ def _pair_moments_plain(
     """``E2_ab = beta_a^T Q_ab beta_b`` (`E x E`) and ``tr(iK_a Q_aa)`` (`E`), plain autograd."""
     E = beta.shape[0]
     a, b = _pairs(E, m.device)
-    log_q, _ = _pair_log_q(m, S, X, iL, alpha2, a, b)
-    Q = log_q.exp()
-    e2 = torch.einsum("kn,knm,km->k", beta[a], Q, beta[b])
+    f = _pair_factors(m, S, X, iL, alpha2, a, b)
+    Em = _exp_M(f)
+    ea, eb = _weights(f)
+    e2 = ((beta[a] * ea).unsqueeze(-2) @ Em @ (beta[b] * eb).unsqueeze(-1)).squeeze((-2, -1))
     E2 = torch.zeros(E, E, dtype=m.dtype, device=m.device).index_put((a, b), e2)
     E2 = E2 + torch.triu(E2, 1).mT
-    diag = a == b
     if iK is None:
         tr = torch.zeros(E, dtype=m.dtype, device=m.device)
     else:
-        tr = (iK * Q[diag]).sum((-2, -1))
+        d = (a == b).nonzero().flatten()
+        H = Em[d] * iK[a[d]]
+        tr = (ea[d].unsqueeze(-2) @ H @ eb[d].unsqueeze(-1)).squeeze((-2, -1))
     return E2, tr
 
 
@@ -151,7 +182,8 @@ class PairMoments(torch.autograd.Function):
 
     ``E2_ab = beta_a^T Q_ab beta_b`` and ``tr_a = tr(iK_a Q_aa)`` (math.md Sec. 2).
     Forward and backward both loop over chunks of target pairs ``a <= b``
-    (``Q_ba = Q_ab^T``); nothing of size `n x n` is saved between them.
+    (``Q_ba = Q_ab^T``); nothing of size `n x n` is saved between them: the
+    backward pass recomputes ``exp(M')`` chunk by chunk.
 
     Inputs: ``m`` `D`, ``S`` `D x D` (symmetrised inside), and the model tensors
     ``X`` `n x D`, ``beta`` `E x n`, ``iL`` `E x D`, ``alpha2`` `E`, ``iK`` `E x n x n`,
@@ -168,12 +200,15 @@ class PairMoments(torch.autograd.Function):
         tr = torch.zeros(E, dtype=m.dtype, device=m.device)
         for start in range(0, a_all.numel(), K):
             a, b = a_all[start : start + K], b_all[start : start + K]
-            log_q, _ = _pair_log_q(m, S, X, iL, alpha2, a, b)
-            Q = log_q.exp_()
-            E2[a, b] = torch.einsum("kn,knm,km->k", beta[a], Q, beta[b])
-            diag = a == b
-            if diag.any():
-                tr[a[diag]] = (iK[a[diag]] * Q[diag]).sum((-2, -1))
+            f = _pair_factors(m, S, X, iL, alpha2, a, b)
+            Em = _exp_M(f)
+            ea, eb = _weights(f)
+            v = (Em @ (beta[b] * eb).unsqueeze(-1)).squeeze(-1)  # K x n
+            E2[a, b] = ((beta[a] * ea) * v).sum(-1)
+            d = (a == b).nonzero().flatten()
+            if d.numel():
+                H = Em[d].mul_(iK[a[d]])
+                tr[a[d]] = (ea[d].unsqueeze(-2) @ H @ eb[d].unsqueeze(-1)).squeeze((-2, -1))
         E2 = E2 + torch.triu(E2, 1).mT
         ctx.save_for_backward(m, S, X, beta, iL, alpha2, iK)
         return E2, tr
@@ -197,33 +232,44 @@ class PairMoments(torch.autograd.Function):
         gS = torch.zeros(D, D, dtype=m.dtype, device=m.device)
         for start in range(0, a_all.numel(), K):
             a, b = a_all[start : start + K], b_all[start : start + K]
-            log_q, aux = _pair_log_q(m, S, X, iL, alpha2, a, b)
-            # 1. P_ij = dL/dlog Q_ij = Q_ij (G_ab beta_ai beta_bj + delta_ab gtr_a iK_a,ij)
-            Q = log_q.exp_()
-            P = Q * (G[a, b].unsqueeze(-1) * beta[a]).unsqueeze(-1)
-            P.mul_(beta[b].unsqueeze(-2))
+            f = _pair_factors(m, S, X, iL, alpha2, a, b)
+            Em = _exp_M(f)
+            ea, eb = _weights(f)
+            nu, lam, s, Ci, T = f["nu"], f["lam"], f["s"], f["Ci"], f["T"]
+            iLa, iLb = f["iLa"], f["iLb"]
+            # 1. P_ij = dL/dlog Q_ij = exp(M'_ij) (G_ab ba_i bb_j + delta_ab gtr_a ea_i eb_j iK_ij)
+            #    with ba = beta_a ea, bb = beta_b eb; we need its row and column sums r, c
+            #    and P nu, all from products of exp(M') with vectors
+            ba = G[a, b].unsqueeze(-1) * beta[a] * ea  # K x n
+            bb = beta[b] * eb
+            Y = Em @ torch.cat([bb.unsqueeze(-1), bb.unsqueeze(-1) * nu], -1)  # K x n x (1+D)
+            r = ba * Y[..., 0]
+            Pnu = ba.unsqueeze(-1) * Y[..., 1:]
+            c = bb * (ba.unsqueeze(-2) @ Em).squeeze(-2)
             d = (a == b).nonzero().flatten()
             if d.numel():
-                P[d] += Q[d] * (gtr[a[d]][:, None, None] * iK[a[d]])
-            nu, lam, s, Ci, T = aux["nu"], aux["lam"], aux["s"], aux["Ci"], aux["T"]
-            iLa, iLb = aux["iLa"], aux["iLb"]
-            r = P.sum(-1)  # K x n, row sums
-            c = P.sum(-2)  # K x n, column sums
+                H = Em[d].mul_(iK[a[d]])
+                wa = gtr[a[d]].unsqueeze(-1) * ea[d]
+                wb = eb[d]
+                Y2 = H @ torch.cat([wb.unsqueeze(-1), wb.unsqueeze(-1) * nu], -1)
+                r[d] += wa * Y2[..., 0]
+                Pnu[d] += wa.unsqueeze(-1) * Y2[..., 1:]
+                c[d] += wb * (wa.unsqueeze(-2) @ H).squeeze(-2)
             psum = r.sum(-1)  # K
             # 2. zsum = sum_ij P_ij z_ij;  d log Q_ij / dm = z_ij - Lambda_ab T z_ij
             zsum = iLa * (r @ nu) + iLb * (c @ nu)  # K x D
             gm = gm + (zsum - lam * (zsum.unsqueeze(-2) @ T).squeeze(-2)).sum(0)
             # 3. Z = sum_ij P_ij z_ij z_ij^T, from n x D products only
-            Pnu = P @ nu  # K x n x D
             NPN = nu.mT @ Pnu  # K x D x D, nu^T P nu
             Za = iLa.unsqueeze(-1) * ((nu.mT * r.unsqueeze(-2)) @ nu) * iLa.unsqueeze(-2)
             Zb = iLb.unsqueeze(-1) * ((nu.mT * c.unsqueeze(-2)) @ nu) * iLb.unsqueeze(-2)
             Zab = iLa.unsqueeze(-1) * NPN * iLb.unsqueeze(-2)
             Z = Za + Zb + Zab + Zab.mT
             # 4. dS: 1/2 R^-T Z R^-1 from the quadratic form, -1/2 s C^-1 s from -1/2 log|R|
-            Rt = eye - (s.unsqueeze(-1) * Ci * s.unsqueeze(-2)) @ S  # (I + Lambda S)^-1
+            sCs = s.unsqueeze(-1) * Ci * s.unsqueeze(-2)
+            Rt = eye - sCs @ S  # (I + Lambda S)^-1
             gS = gS + (0.5 * Rt @ Z @ Rt.mT).sum(0)
-            gS = gS - 0.5 * (psum[:, None, None] * s.unsqueeze(-1) * Ci * s.unsqueeze(-2)).sum(0)
+            gS = gS - 0.5 * (psum[:, None, None] * sCs).sum(0)
         gS = 0.5 * (gS + gS.mT)
         return gm, gS, None, None, None, None, None
 

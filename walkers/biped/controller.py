@@ -2,13 +2,14 @@
 
 A phase oscillator ``phi(t)`` sets anti-phase hip-angle targets (left ``+``, right ``-``)::
 
-    theta*_{l,r}(t) = theta0 +/- A(t) sin(phi(t)),   dphi/dt = 2 pi f(t),
+    theta*_{l,r}(t) = theta0(t) +/- A(t) sin(phi(t)),   dphi/dt = 2 pi f(t),
 
 and two hip PD servos track them:
 ``tau = kp (theta* - theta) + kd (dtheta* - dtheta)``, clipped to ``max_torque``.
-Standing for ``t < t_start`` (``A = 0``, the PD holds the hips at ``theta0``), then over
-``t_ramp`` seconds the amplitude ``A`` rises from 0 to ``amplitude`` and the frequency ``f``
-from ``f_start`` to ``f_end`` (smoothstep ramps); afterwards both stay constant. The phase is
+Standing for ``t < t_start`` (``A = 0``, the PD holds the hips at ``stand_offset``), then
+over ``t_ramp`` seconds the amplitude ``A`` rises from 0 to ``amplitude``, the mean hip angle
+``theta0`` from ``stand_offset`` to ``offset`` and the frequency ``f`` from ``f_start`` to
+``f_end`` (all with the same smoothstep ramp); afterwards they stay constant. The phase is
 a closed-form function of time, so the controller is stateless and rate independent.
 """
 
@@ -20,11 +21,6 @@ import math
 import numpy as np
 
 __all__ = ["HipOscillator"]
-
-
-def _smoothstep(s: np.ndarray | float) -> np.ndarray:
-    s = np.clip(s, 0.0, 1.0)
-    return s * s * (3.0 - 2.0 * s)
 
 
 def _smoothstep_integral(s: float) -> float:
@@ -41,7 +37,8 @@ class HipOscillator:
         t_ramp: duration of the amplitude and frequency ramps (s).
         amplitude: final hip-angle amplitude ``A`` (rad).
         f_start, f_end: oscillation frequency at the start and the end of the ramp (Hz).
-        offset: mean hip angle ``theta0`` (rad, > 0 is forward).
+        offset: mean hip angle ``theta0`` after the ramp (rad, > 0 is forward).
+        stand_offset: hip angle while standing (rad).
         kp, kd: PD gains (N m/rad, N m s/rad).
         max_torque: torque limit (N m).
     """
@@ -52,6 +49,7 @@ class HipOscillator:
     f_start: float = 1.5
     f_end: float = 3.0
     offset: float = 0.15
+    stand_offset: float = 0.0
     kp: float = 60.0
     kd: float = 1.0
     max_torque: float = 10.0
@@ -68,9 +66,14 @@ class HipOscillator:
             if getattr(self, name) < 0:
                 raise ValueError(f"HipOscillator.{name} must be >= 0, got {getattr(self, name)}")
 
-    def ramp(self, t: float) -> float:
-        """Ramp level in [0, 1] at time ``t`` (s)."""
-        return float(_smoothstep((t - self.t_start) / self.t_ramp))
+    def ramp(self, t: float) -> tuple[float, float]:
+        """Ramp level ``r`` in [0, 1] at time ``t`` (s) and its rate ``dr/dt`` (1/s)."""
+        s = (t - self.t_start) / self.t_ramp
+        if s <= 0.0:
+            return 0.0, 0.0
+        if s >= 1.0:
+            return 1.0, 0.0
+        return s * s * (3.0 - 2.0 * s), 6.0 * s * (1.0 - s) / self.t_ramp
 
     def phase(self, t: float) -> float:
         """Oscillator phase ``phi(t) = 2 pi int f`` (rad), 0 before ``t_start``."""
@@ -83,11 +86,22 @@ class HipOscillator:
         else:
             cycles = self.f_start * self.t_ramp + df * self.t_ramp * 0.5
             cycles += self.f_end * (tau - self.t_ramp)
-        return 2.0 * np.pi * cycles
+        return 2.0 * math.pi * cycles
 
     def frequency(self, t: float) -> float:
         """Oscillation frequency ``f(t)`` (Hz)."""
-        return self.f_start + (self.f_end - self.f_start) * self.ramp(t)
+        return self.f_start + (self.f_end - self.f_start) * self.ramp(t)[0]
+
+    def _targets(self, t: float) -> tuple[float, float, float, float]:
+        # mean hip angle theta0 and oscillation A sin(phi), with their rates
+        r, dr = self.ramp(t)
+        doff = self.offset - self.stand_offset
+        th0, dth0 = self.stand_offset + doff * r, doff * dr
+        phi = self.phase(t)
+        w = 2.0 * math.pi * (self.f_start + (self.f_end - self.f_start) * r)
+        sp, cp = math.sin(phi), math.cos(phi)
+        a, da = self.amplitude * r, self.amplitude * dr
+        return th0, dth0, a * sp, da * sp + a * w * cp
 
     def target(self, t: float) -> tuple[np.ndarray, np.ndarray]:
         """Hip-angle targets and their rates at time ``t``.
@@ -95,17 +109,8 @@ class HipOscillator:
         Returns:
             ``(theta_star, dtheta_star)``, each of size `2` (left, right), rad and rad/s.
         """
-        s = (t - self.t_start) / self.t_ramp
-        a = self.amplitude * float(_smoothstep(s))
-        da = 0.0
-        if 0.0 < s < 1.0:
-            da = self.amplitude * 6.0 * s * (1.0 - s) / self.t_ramp
-        phi = self.phase(t)
-        w = 2.0 * np.pi * self.frequency(t)
-        sign = np.array([1.0, -1.0])
-        theta = self.offset + sign * a * np.sin(phi)
-        dtheta = sign * (da * np.sin(phi) + a * w * np.cos(phi))
-        return theta, dtheta
+        th0, dth0, osc, dosc = self._targets(t)
+        return np.array([th0 + osc, th0 - osc]), np.array([dth0 + dosc, dth0 - dosc])
 
     def torques(
         self, t: float, q_left: float, q_right: float, dq_left: float, dq_right: float
@@ -113,25 +118,12 @@ class HipOscillator:
         """Scalar fast path of ``__call__`` (plain floats, for the 3240 Hz loop).
 
         Returns:
-            ``(tau_left, tau_right)`` in N m, clipped.
+            ``(tau_left, tau_right)`` in N m, clipped to ``max_torque``.
         """
-        s = (t - self.t_start) / self.t_ramp
-        if s <= 0.0:
-            r = dr = 0.0
-        elif s >= 1.0:
-            r, dr = 1.0, 0.0
-        else:
-            r = s * s * (3.0 - 2.0 * s)
-            dr = 6.0 * s * (1.0 - s) / self.t_ramp
-        a, da = self.amplitude * r, self.amplitude * dr
-        w = 2.0 * math.pi * (self.f_start + (self.f_end - self.f_start) * r)
-        phi = self.phase(t)
-        sp, cp = math.sin(phi), math.cos(phi)
-        osc = a * sp
-        dosc = da * sp + a * w * cp
+        th0, dth0, osc, dosc = self._targets(t)
+        tl = self.kp * (th0 + osc - q_left) + self.kd * (dth0 + dosc - dq_left)
+        tr = self.kp * (th0 - osc - q_right) + self.kd * (dth0 - dosc - dq_right)
         lim = self.max_torque
-        tl = self.kp * (self.offset + osc - q_left) + self.kd * (dosc - dq_left)
-        tr = self.kp * (self.offset - osc - q_right) + self.kd * (-dosc - dq_right)
         return min(max(tl, -lim), lim), min(max(tr, -lim), lim)
 
     def __call__(self, t: float, hip_angle: np.ndarray, hip_velocity: np.ndarray) -> np.ndarray:
@@ -151,6 +143,4 @@ class HipOscillator:
             raise ValueError(
                 f"hip_angle and hip_velocity must have shape (2,), got {q.shape}, {dq.shape}"
             )
-        theta, dtheta = self.target(t)
-        tau = self.kp * (theta - q) + self.kd * (dtheta - dq)
-        return np.clip(tau, -self.max_torque, self.max_torque)
+        return np.array(self.torques(t, float(q[0]), float(q[1]), float(dq[0]), float(dq[1])))

@@ -80,6 +80,7 @@ class BipedParams:
         gas_k, gas_l0: knee-ankle back (gastrocnemius analogue).
         sol_k, sol_l0: ankle back (soleus analogue).
         ta_k, ta_l0: ankle front (tibialis anterior analogue).
+        knee_min: the knee's extension stop (rad of flexion; the XML range is [0, 1.7]).
         knee_damping, ankle_damping, hip_damping: joint viscous damping (N m s/rad).
         trunk_pitch_stiffness, trunk_pitch_damping: the boom's torsional spring holding the
             trunk upright (N m/rad, N m s/rad).
@@ -107,6 +108,7 @@ class BipedParams:
     sol_l0: float = 0.1051
     ta_k: float = 500.0
     ta_l0: float = 0.1201
+    knee_min: float = 0.0
     knee_damping: float = 0.02
     ankle_damping: float = 0.02
     hip_damping: float = 0.0
@@ -130,6 +132,8 @@ class BipedParams:
         for name in positive + tuple(f"{t}_l0" for t in TENDON_NAMES):
             if getattr(self, name) <= 0:
                 raise ValueError(f"BipedParams.{name} must be > 0, got {getattr(self, name)}")
+        if not 0.0 <= self.knee_min < 1.7:
+            raise ValueError(f"BipedParams.knee_min must be in [0, 1.7), got {self.knee_min}")
         nonneg = (
             *(f"{t}_k" for t in TENDON_NAMES),
             "knee_damping",
@@ -179,6 +183,7 @@ def load_model(params: BipedParams | None = None) -> mujoco.MjModel:
         # 2. Joint damping of the passive joints (and of the hip, usually 0).
         for j, name in (("knee", "knee_damping"), ("ankle", "ankle_damping"), ("hip", "hip_damping")):
             m.dof_damping[m.joint(f"{s}_{j}").dofadr[0]] = getattr(p, name)
+        m.jnt_range[m.joint(f"{s}_knee").id, 0] = p.knee_min
         m.geom_friction[m.geom(f"{s}_heel").id, 0] = p.friction
         m.geom_friction[m.geom(f"{s}_ball").id, 0] = p.friction
         m.actuator_ctrlrange[m.actuator(f"{s}_hip").id] = (-p.max_hip_torque, p.max_hip_torque)

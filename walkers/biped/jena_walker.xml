@@ -82,7 +82,7 @@
       <!-- left leg (blue) -->
       <body name="left_thigh" pos="0 0.05 0">
         <joint name="left_hip" type="hinge" axis="0 -1 0" range="-1.6 1.6"/>
-        <geom name="left_thigh" type="capsule" fromto="0 0 0 0 0 -0.2" size="0.015" mass="0.3"
+        <geom name="left_thigh" type="capsule" fromto="0 0 0 0 0 -0.2" size="0.015" mass="0.25"
               rgba="0.2 0.4 0.9 1"/>
         <geom name="left_hip_pulley" class="pulley" fromto="0 -0.012 0 0 0.012 0" size="0.03"/>
         <site name="left_hip" pos="0 0 0"/>
@@ -96,7 +96,7 @@
         <site name="left_knee_back" pos="-0.05 0 -0.2" class="side"/>
         <body name="left_shank" pos="0 0 -0.2">
           <joint name="left_knee" type="hinge" axis="0 1 0" range="0 1.7" class="passive"/>
-          <geom name="left_shank" type="capsule" fromto="0 0 0 0 0 -0.2" size="0.012" mass="0.2"
+          <geom name="left_shank" type="capsule" fromto="0 0 0 0 0 -0.2" size="0.012" mass="0.15"
                 rgba="0.2 0.4 0.9 1"/>
           <geom name="left_knee_pulley" class="pulley" fromto="0 -0.012 0 0 0.012 0" size="0.025"/>
           <site name="left_knee" pos="0 0 0"/>
@@ -107,7 +107,7 @@
           <body name="left_foot" pos="0 0 -0.2">
             <joint name="left_ankle" type="hinge" axis="0 -1 0" range="-1.0 0.9" class="passive"/>
             <geom name="left_foot" type="capsule" fromto="-0.03 0 -0.03 0.08 0 -0.03" size="0.008"
-                  mass="0.1" rgba="0.2 0.4 0.9 1" contype="0" conaffinity="0"/>
+                  mass="0.05" rgba="0.2 0.4 0.9 1" contype="0" conaffinity="0"/>
             <geom name="left_heel" type="sphere" pos="-0.03 0 -0.03" size="0.01" mass="0"
                   rgba="0.2 0.4 0.9 1"/>
             <geom name="left_ball" type="sphere" pos="0.08 0 -0.03" size="0.01" mass="0"
@@ -124,7 +124,7 @@
       <!-- right leg (red) -->
       <body name="right_thigh" pos="0 -0.05 0">
         <joint name="right_hip" type="hinge" axis="0 -1 0" range="-1.6 1.6"/>
-        <geom name="right_thigh" type="capsule" fromto="0 0 0 0 0 -0.2" size="0.015" mass="0.3"
+        <geom name="right_thigh" type="capsule" fromto="0 0 0 0 0 -0.2" size="0.015" mass="0.25"
               rgba="0.9 0.25 0.2 1"/>
         <geom name="right_hip_pulley" class="pulley" fromto="0 -0.012 0 0 0.012 0" size="0.03"/>
         <site name="right_hip" pos="0 0 0"/>
@@ -138,7 +138,7 @@
         <site name="right_knee_back" pos="-0.05 0 -0.2" class="side"/>
         <body name="right_shank" pos="0 0 -0.2">
           <joint name="right_knee" type="hinge" axis="0 1 0" range="0 1.7" class="passive"/>
-          <geom name="right_shank" type="capsule" fromto="0 0 0 0 0 -0.2" size="0.012" mass="0.2"
+          <geom name="right_shank" type="capsule" fromto="0 0 0 0 0 -0.2" size="0.012" mass="0.15"
                 rgba="0.9 0.25 0.2 1"/>
           <geom name="right_knee_pulley" class="pulley" fromto="0 -0.012 0 0 0.012 0" size="0.025"/>
           <site name="right_knee" pos="0 0 0"/>
@@ -149,7 +149,7 @@
           <body name="right_foot" pos="0 0 -0.2">
             <joint name="right_ankle" type="hinge" axis="0 -1 0" range="-1.0 0.9" class="passive"/>
             <geom name="right_foot" type="capsule" fromto="-0.03 0 -0.03 0.08 0 -0.03" size="0.008"
-                  mass="0.1" rgba="0.9 0.25 0.2 1" contype="0" conaffinity="0"/>
+                  mass="0.05" rgba="0.9 0.25 0.2 1" contype="0" conaffinity="0"/>
             <geom name="right_heel" type="sphere" pos="-0.03 0 -0.03" size="0.01" mass="0"
                   rgba="0.9 0.25 0.2 1"/>
             <geom name="right_ball" type="sphere" pos="0.08 0 -0.03" size="0.01" mass="0"
