@@ -22,7 +22,7 @@ def _float64_and_seed():
     old = torch.get_default_dtype()
     torch.set_default_dtype(torch.float64)
     torch.manual_seed(0)
-    np.random.seed(0)
+    np.random.seed(0)  # noqa: NPY002 -- seeds the legacy global RNG that third-party code uses
     random.seed(0)
     yield
     torch.set_default_dtype(old)

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import math
-
 import pytest
 import torch
 
@@ -18,58 +16,20 @@ from torchpilco.features import (
     gaussian_sin,
     sin_cos_moments,
 )
+from torchpilco.testing import (
+    assert_prediction_matches_samples,
+    assert_within_se,
+    equicorrelated_covariance,
+    sample_moments,
+)
 
 N_MC = 1_000_000
-
-
-# -- Monte Carlo helpers (reusable: candidates for torchpilco/testing.py) ---------------
-def correlated_cov(d: int, rho: float = 0.9, scales=None, seed: int = 0) -> torch.Tensor:
-    """A `d x d` covariance with correlations of magnitude ``rho`` (random signs)."""
-    g = torch.Generator().manual_seed(seed)
-    sign = torch.where(torch.rand(d, generator=g) < 0.5, -1.0, 1.0)
-    R = (1 - rho) * torch.eye(d) + rho * torch.outer(sign, sign)
-    s = torch.linspace(0.5, 1.2, d) if scales is None else torch.as_tensor(scales)
-    return s[:, None] * R * s[None, :]
-
-
-def mc_moments(x: torch.Tensor, y: torch.Tensor) -> dict[str, torch.Tensor]:
-    """Sample mean, cov and cross-cov of `N x q` inputs and `N x p` outputs with their SEs."""
-    n = y.shape[0]
-    yc = y - y.mean(0)
-    xc = x - x.mean(0)
-    cov = yc.T @ yc / (n - 1)
-    cross = xc.T @ yc / (n - 1)
-    y2, x2 = yc * yc, xc * xc
-    return {
-        "mean": y.mean(0),
-        "se_mean": yc.std(0) / math.sqrt(n),
-        "cov": cov,
-        "se_cov": ((y2.T @ y2 / n - cov**2).clamp_min(0) / n).sqrt(),
-        "cross": cross,
-        "se_cross": ((x2.T @ y2 / n - cross**2).clamp_min(0) / n).sqrt(),
-    }
-
-
-def assert_mc(value: torch.Tensor, mc: torch.Tensor, se: torch.Tensor, name: str, k: float = 5.0):
-    """``|value - mc| <= k se`` element-wise (plus a round-off floor)."""
-    value = value.detach()
-    err = (value - mc).abs()
-    tol = k * se + 1e-9 * (1 + mc.abs())
-    ratio = (err / tol).max().item()
-    assert ratio <= 1.0, f"{name}: max |err| / tol = {ratio:.3g}, max err {err.max().item():.3g}"
-
-
-def assert_prediction_mc(pred, x_samples, y_samples, k: float = 5.0):
-    mc = mc_moments(x_samples, y_samples)
-    assert_mc(pred.mean, mc["mean"], mc["se_mean"], "mean", k)
-    assert_mc(pred.cov, mc["cov"], mc["se_cov"], "cov", k)
-    assert_mc(pred.cross_cov, mc["cross"], mc["se_cross"], "cross_cov", k)
 
 
 # -- tests ------------------------------------------------------------------------------
 @pytest.fixture
 def x4() -> Gaussian:
-    return Gaussian(torch.tensor([0.3, -1.2, 2.0, 0.7]), correlated_cov(4, 0.9))
+    return Gaussian(torch.tensor([0.3, -1.2, 2.0, 0.7]), equicorrelated_covariance(4, 0.9))
 
 
 def test_sin_cos_moments_mc(x4):
@@ -79,15 +39,15 @@ def test_sin_cos_moments_mc(x4):
     s = x4.sample(N_MC)
     a = s[:, idx]
     feats = torch.cat([torch.sin(a), torch.cos(a)], -1)
-    assert_prediction_mc(Prediction(M, V, C), s, feats)
+    assert_prediction_matches_samples(Prediction(M, V, C), s, feats)
 
 
 def test_gaussian_sin_mc():
     m = torch.tensor([0.4, -2.0, 1.1])
-    S = correlated_cov(3, 0.95, scales=[0.8, 1.5, 0.6])
+    S = equicorrelated_covariance(3, 0.95, scales=[0.8, 1.5, 0.6])
     M, V, C = gaussian_sin(m, S)
     s = Gaussian(m, S).sample(N_MC)
-    assert_prediction_mc(Prediction(M, V, C), s, torch.sin(s))
+    assert_prediction_matches_samples(Prediction(M, V, C), s, torch.sin(s))
 
 
 def test_augment_angles_joint_mc(x4):
@@ -97,9 +57,9 @@ def test_augment_angles_joint_mc(x4):
     torch.testing.assert_close(y.cov[:4, :4], x4.cov)
     s = x4.sample(N_MC)
     z = augment_angles_points(s, [1, 3])
-    mc = mc_moments(s, z)
-    assert_mc(y.mean, mc["mean"], mc["se_mean"], "mean")
-    assert_mc(y.cov, mc["cov"], mc["se_cov"], "cov")
+    mc = sample_moments(s, z)
+    assert_within_se(y.mean, mc["mean"], mc["se_mean"], "mean")
+    assert_within_se(y.cov, mc["cov"], mc["se_cov"], "cov")
     torch.testing.assert_close(y.cov, y.cov.mT)
     assert torch.linalg.eigvalsh(y.cov).min() > -1e-12
 
@@ -111,7 +71,7 @@ def test_angle_features_replace_mc(x4):
     s = x4.sample(N_MC)
     z = f.points(s)
     torch.testing.assert_close(z[:, :2], s[:, [1, 3]])
-    assert_prediction_mc(p, s, z)
+    assert_prediction_matches_samples(p, s, z)
 
 
 def test_chain_angle_then_linear_is_exact_mc(x4):
@@ -121,7 +81,7 @@ def test_chain_angle_then_linear_is_exact_mc(x4):
     assert f.out_dim(4) == 2
     p = f.predict(x4)
     s = x4.sample(N_MC)
-    assert_prediction_mc(p, s, f.points(s))
+    assert_prediction_matches_samples(p, s, f.points(s))
     # calling on a Gaussian gives the features' Gaussian
     g = f(x4)
     assert isinstance(g, Gaussian) and not isinstance(g, Particles)
@@ -136,7 +96,7 @@ def test_feature_prediction_chains_cross_cov(x4):
     p = f.predict(px)
     assert p.cross_cov.shape == (4, 7)
     s = x4.sample(N_MC)
-    assert_prediction_mc(p, s, f.points(lin.points(s)))
+    assert_prediction_matches_samples(p, s, f.points(lin.points(s)))
 
 
 def test_trig_features_mc(x4):
@@ -145,7 +105,7 @@ def test_trig_features_mc(x4):
     assert f.out_dim(4) == 4 + 4 + 6
     p = f.predict(x4)
     s = x4.sample(N_MC)
-    assert_prediction_mc(p, s, f.points(s))
+    assert_prediction_matches_samples(p, s, f.points(s))
     # the sin/cos part agrees with AngleFeatures to round-off
     q = AngleFeatures([0, 2]).predict(x4)
     torch.testing.assert_close(p.mean[:8], q.mean)
@@ -162,13 +122,13 @@ def test_trig_features_compass_gait_hip(x4):
     s = x4.sample(N_MC)
     z = hip.points(s)
     torch.testing.assert_close(z[:, 1], ell * torch.cos(s[:, 0]) * s[:, 2])
-    assert_prediction_mc(p, s, z)
+    assert_prediction_matches_samples(p, s, z)
 
 
 def test_trig_features_batch_and_gradcheck():
     f = TrigFeatures([1], products=[(0, 1)])
     m = torch.randn(3, 2)
-    S = torch.stack([0.5 * correlated_cov(2, 0.8, seed=i) for i in range(3)])
+    S = torch.stack([0.5 * equicorrelated_covariance(2, 0.8, seed=i) for i in range(3)])
     M, V, J = f.moments(m, S)
     M1, V1, J1 = f.moments(m[2], S[2])
     torch.testing.assert_close(V[2], V1)
@@ -205,7 +165,9 @@ def test_small_variance_is_accurate():
 
 def test_batch_equals_loop():
     m = torch.randn(2, 3, 4)
-    S = torch.stack([correlated_cov(4, 0.5, seed=i) for i in range(6)]).reshape(2, 3, 4, 4)
+    S = torch.stack([equicorrelated_covariance(4, 0.5, seed=i) for i in range(6)]).reshape(
+        2, 3, 4, 4
+    )
     y = augment_angles(Gaussian(m, S), [0, 3])
     f = AngleFeatures([1], replace=True)
     p = f.predict(Gaussian(m, S))

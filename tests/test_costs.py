@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import math
-
 import pytest
 import torch
 
@@ -23,37 +21,9 @@ from torchpilco.features import (
     TrigFeatures,
     augment_angles,
 )
+from torchpilco.testing import assert_cost_matches_samples, equicorrelated_covariance
 
 N_MC = 1_000_000
-
-
-# -- Monte Carlo helpers (candidates for torchpilco/testing.py) -------------------------
-def correlated_cov(d: int, rho: float = 0.9, scales=None, seed: int = 0) -> torch.Tensor:
-    """A `d x d` covariance with correlations of magnitude ``rho`` (random signs)."""
-    g = torch.Generator().manual_seed(seed)
-    sign = torch.where(torch.rand(d, generator=g) < 0.5, -1.0, 1.0)
-    R = (1 - rho) * torch.eye(d) + rho * torch.outer(sign, sign)
-    s = torch.linspace(0.5, 1.2, d) if scales is None else torch.as_tensor(scales)
-    return s[:, None] * R * s[None, :]
-
-
-def assert_cost_mc(expected: ExpectedCost, c: torch.Tensor, name: str = "", k: float = 5.0):
-    """Mean and variance of `N` cost samples ``c`` against ``expected`` within ``k`` SEs."""
-    n = c.shape[0]
-    mu = c.mean()
-    cc = c - mu
-    var = cc.pow(2).sum() / (n - 1)
-    se_mean = var.sqrt() / math.sqrt(n)
-    se_var = ((cc.pow(4).mean() - var**2).clamp_min(0) / n).sqrt()
-    for what, a, b, se in (
-        ("mean", expected.mean, mu, se_mean),
-        ("var", expected.var, var, se_var),
-    ):
-        err = (a.detach() - b).abs().item()
-        tol = k * se.item() + 1e-10
-        assert err <= tol, (
-            f"{name} {what}: {a.item():.6g} vs MC {b.item():.6g} (err/tol {err / tol:.3g})"
-        )
 
 
 def random_psd(k: int, seed: int = 1) -> torch.Tensor:
@@ -64,7 +34,7 @@ def random_psd(k: int, seed: int = 1) -> torch.Tensor:
 @pytest.fixture
 def x4() -> Gaussian:
     return Gaussian(
-        torch.tensor([0.3, -0.6, 0.9, 0.2]), correlated_cov(4, 0.9, [0.4, 0.7, 0.5, 0.9])
+        torch.tensor([0.3, -0.6, 0.9, 0.2]), equicorrelated_covariance(4, 0.9, [0.4, 0.7, 0.5, 0.9])
     )
 
 
@@ -77,25 +47,25 @@ def samples(x4) -> torch.Tensor:
 @pytest.mark.parametrize("scale", [0.1, 1.0, 10.0])
 def test_saturating_cost_mc(x4, samples, scale):
     cost = SaturatingCost(target=[0.5, -0.2, 1.0, 0.0], weight=scale * random_psd(4))
-    assert_cost_mc(cost.expected(x4), cost(samples), f"scale {scale}")
+    assert_cost_matches_samples(cost.expected(x4), cost(samples), f"scale {scale}")
 
 
 def test_saturating_cost_dims_mc(x4, samples):
     cost = SaturatingCost(target=[1.0, 0.0], weight=[2.0, 0.5], dims=[3, 1])
-    assert_cost_mc(cost.expected(x4), cost(samples))
+    assert_cost_matches_samples(cost.expected(x4), cost(samples))
 
 
 def test_saturating_cost_singular_weight_mc(x4, samples):
     # rank-one W: a cost on one direction of the state
     v = torch.tensor([1.0, -1.0, 0.5, 0.0])
     cost = SaturatingCost(target=torch.zeros(4), weight=torch.outer(v, v))
-    assert_cost_mc(cost.expected(x4), cost(samples))
+    assert_cost_matches_samples(cost.expected(x4), cost(samples))
 
 
 def test_quadratic_cost_mc(x4, samples):
     cost = QuadraticCost(target=[0.5, -0.2, 1.0], weight=random_psd(3), dims=[0, 1, 3])
     e = cost.expected(x4)
-    assert_cost_mc(e, cost(samples))
+    assert_cost_matches_samples(e, cost(samples))
     S = x4.cov[[0, 1, 3]][:, [0, 1, 3]]
     W = cost.weight
     r = x4.mean[[0, 1, 3]] - cost.target
@@ -118,12 +88,12 @@ def test_costs_with_angles(x4, samples):
     es, ep = s.expected(x4), plain.expected(y)
     torch.testing.assert_close(es.mean, ep.mean)
     torch.testing.assert_close(es.var, ep.var)
-    assert_cost_mc(es, plain(y.sample(N_MC)))
+    assert_cost_matches_samples(es, plain(y.sample(N_MC)))
 
 
 def test_pilco_cartpole_style_cost_small_covariance():
     # pole tip distance through [x, sin th, cos th]; close to MC when the state is certain
-    x = Gaussian(torch.tensor([0.1, 0.3, 2.9, -0.2]), 1e-3 * correlated_cov(4, 0.8))
+    x = Gaussian(torch.tensor([0.1, 0.3, 2.9, -0.2]), 1e-3 * equicorrelated_covariance(4, 0.8))
     ell = 0.6
     C = torch.tensor([[1.0, 0, 0, 0, -ell, 0], [0, 0, 0, 0, 0, ell]])  # [x - l sin, l cos]
     cost = SaturatingCost(torch.tensor([0.0, 0, 0, 0, 0, -1.0]), C.T @ C / 0.25**2, angle_dims=[2])
@@ -152,7 +122,7 @@ def _sum_cases():
 def test_sum_cost_exact_cross_terms_mc(x4, samples, name):
     cost = _sum_cases()[name]
     assert isinstance(cost, SumCost) and cost.exact_variance
-    assert_cost_mc(cost.expected(x4), cost(samples), name)
+    assert_cost_matches_samples(cost.expected(x4), cost(samples), name)
 
 
 def test_sum_with_different_angles_mc(x4):
@@ -170,7 +140,7 @@ def test_sum_with_different_angles_mc(x4):
     torch.testing.assert_close(e.mean, e2.mean)
     torch.testing.assert_close(e.var, e2.var)
     z = y.sample(N_MC)
-    assert_cost_mc(e, a2(z) + b2(z) + 0.5 * q2(z))
+    assert_cost_matches_samples(e, a2(z) + b2(z) + 0.5 * q2(z))
 
 
 def test_sum_of_augmented_costs_with_shared_features_mc(x4, samples):
@@ -179,7 +149,7 @@ def test_sum_of_augmented_costs_with_shared_features_mc(x4, samples):
     b = AugmentedCost(QuadraticCost([0.2], [0.7], dims=[1]), f)
     cost = a + 3.0 * b
     assert cost.exact_variance
-    assert_cost_mc(cost.expected(x4), cost(samples))
+    assert_cost_matches_samples(cost.expected(x4), cost(samples))
 
 
 def test_sum_with_unknown_cross_term_is_flagged(x4):
@@ -220,7 +190,7 @@ def test_augmented_cost_hip_height(x4, samples):
     # exact for the Gaussian with the exact moments of l cos(th)
     y = hip(x4)
     z = y.sample(N_MC)
-    assert_cost_mc(e, cost.base(z))
+    assert_cost_matches_samples(e, cost.base(z))
 
 
 def test_compass_gait_style_cost_exact_sum(x4, samples):
@@ -236,7 +206,7 @@ def test_compass_gait_style_cost_exact_sum(x4, samples):
     e = cost.expected(x4)
     # exact under the Gaussian with the exact moments of [y_h, dx_h]
     z = hip(x4).sample(N_MC)
-    assert_cost_mc(e, height.base(z) + 0.5 * speed.base(z))
+    assert_cost_matches_samples(e, height.base(z) + 0.5 * speed.base(z))
 
 
 def test_augmented_cost_with_callable(x4, samples):
@@ -246,7 +216,7 @@ def test_augmented_cost_with_callable(x4, samples):
         return Gaussian(x.mean @ A.T, A @ x.cov @ A.T, validate=False)
 
     cost = AugmentedCost(QuadraticCost([0.0, 0.0], 1.0), aug, points=lambda x: x @ A.T)
-    assert_cost_mc(cost.expected(x4), cost(samples))
+    assert_cost_matches_samples(cost.expected(x4), cost(samples))
     with pytest.raises(TypeError, match="points="):
         AugmentedCost(QuadraticCost([0.0, 0.0], 1.0), aug)(samples)
 
@@ -268,7 +238,7 @@ def test_particles_give_sample_moments(samples):
 
 def test_batch_of_gaussians():
     m = torch.randn(3, 4)
-    S = torch.stack([correlated_cov(4, 0.7, seed=i) for i in range(3)])
+    S = torch.stack([equicorrelated_covariance(4, 0.7, seed=i) for i in range(3)])
     cost = SaturatingCost(torch.zeros(2), [1.0, 2.0], dims=[0, 5], angle_dims=[1]) + QuadraticCost(
         torch.zeros(4), 0.1
     )

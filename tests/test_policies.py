@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import math
-
 import pytest
 import torch
 
@@ -20,58 +18,20 @@ from torchpilco.policies import (
 from torchpilco.policies.rbf import _rbf_gain
 from torchpilco.propagation.base import PolicyLike
 from torchpilco.propagation.moment_matching import se_moments
+from torchpilco.testing import (
+    assert_prediction_matches_samples,
+    assert_within_se,
+    equicorrelated_covariance,
+    sample_moments,
+)
 
 N_MC = 1_000_000
-
-
-# -- Monte Carlo helpers (same as tests/test_angles.py; candidates for torchpilco/testing.py)
-def correlated_cov(d: int, rho: float = 0.9, scales=None, seed: int = 0) -> torch.Tensor:
-    """A `d x d` covariance with correlations of magnitude ``rho`` (random signs)."""
-    g = torch.Generator().manual_seed(seed)
-    sign = torch.where(torch.rand(d, generator=g) < 0.5, -1.0, 1.0)
-    R = (1 - rho) * torch.eye(d) + rho * torch.outer(sign, sign)
-    s = torch.linspace(0.5, 1.2, d) if scales is None else torch.as_tensor(scales)
-    return s[:, None] * R * s[None, :]
-
-
-def mc_moments(x: torch.Tensor, y: torch.Tensor) -> dict[str, torch.Tensor]:
-    """Sample mean, cov and cross-cov of `N x q` inputs and `N x p` outputs with their SEs."""
-    n = y.shape[0]
-    yc = y - y.mean(0)
-    xc = x - x.mean(0)
-    cov = yc.T @ yc / (n - 1)
-    cross = xc.T @ yc / (n - 1)
-    y2, x2 = yc * yc, xc * xc
-    return {
-        "mean": y.mean(0),
-        "se_mean": yc.std(0) / math.sqrt(n),
-        "cov": cov,
-        "se_cov": ((y2.T @ y2 / n - cov**2).clamp_min(0) / n).sqrt(),
-        "cross": cross,
-        "se_cross": ((x2.T @ y2 / n - cross**2).clamp_min(0) / n).sqrt(),
-    }
-
-
-def assert_mc(value: torch.Tensor, mc: torch.Tensor, se: torch.Tensor, name: str, k: float = 5.0):
-    """``|value - mc| <= k se`` element-wise (plus a round-off floor)."""
-    value = value.detach()
-    err = (value - mc).abs()
-    tol = k * se + 1e-9 * (1 + mc.abs())
-    ratio = (err / tol).max().item()
-    assert ratio <= 1.0, f"{name}: max |err| / tol = {ratio:.3g}, max err {err.max().item():.3g}"
-
-
-def assert_prediction_mc(pred, x_samples, y_samples, k: float = 5.0):
-    mc = mc_moments(x_samples, y_samples)
-    assert_mc(pred.mean, mc["mean"], mc["se_mean"], "mean", k)
-    assert_mc(pred.cov, mc["cov"], mc["se_cov"], "cov", k)
-    assert_mc(pred.cross_cov, mc["cross"], mc["se_cross"], "cross_cov", k)
 
 
 @pytest.fixture
 def x4() -> Gaussian:
     return Gaussian(
-        torch.tensor([0.3, -0.6, 0.9, 0.2]), correlated_cov(4, 0.9, [0.4, 0.7, 0.5, 0.9])
+        torch.tensor([0.3, -0.6, 0.9, 0.2]), equicorrelated_covariance(4, 0.9, [0.4, 0.7, 0.5, 0.9])
     )
 
 
@@ -79,13 +39,13 @@ def x4() -> Gaussian:
 @pytest.mark.parametrize("scale", [0.05, 1.0, 6.0])
 def test_saturation_mc(scale):
     m = torch.tensor([0.5, -1.0, 2.0])
-    u = Gaussian(m, scale * correlated_cov(3, 0.9))
+    u = Gaussian(m, scale * equicorrelated_covariance(3, 0.9))
     u_max = torch.tensor([2.0, 20.0, 0.5])
     p = saturate(u, u_max)
     s = u.sample(N_MC)
     y = saturate_points(s, u_max)
     assert (y.abs() <= u_max * (1 + 1e-15)).all()
-    assert_prediction_mc(p, s, y)
+    assert_prediction_matches_samples(p, s, y)
 
 
 def test_saturation_chains_through_a_prediction(x4):
@@ -94,7 +54,7 @@ def test_saturation_chains_through_a_prediction(x4):
     p = pi.predict(x4)
     assert p.cross_cov.shape == (4, 2)
     s = x4.sample(N_MC)
-    assert_prediction_mc(p, s, pi(s))
+    assert_prediction_matches_samples(p, s, pi(s))
 
 
 def test_saturation_with_singular_input():
@@ -123,7 +83,7 @@ def test_linear_policy_exact_mc(x4):
     torch.testing.assert_close(p.cov.detach(), A @ x4.cov @ A.T)
     torch.testing.assert_close(p.cross_cov.detach(), x4.cov @ A.T)
     s = x4.sample(N_MC)
-    assert_prediction_mc(p, s, pi(s))
+    assert_prediction_matches_samples(p, s, pi(s))
 
 
 # -- RBF policy -------------------------------------------------------------------------
@@ -139,7 +99,7 @@ def test_rbf_network_exact_mc(x4):
     pi = _rbf()
     p = pi.predict(x4)
     s = x4.sample(N_MC)
-    assert_prediction_mc(p, s, pi(s))
+    assert_prediction_matches_samples(p, s, pi(s))
 
 
 def test_rbf_matches_private_gain_and_se_moments(x4):
@@ -163,7 +123,7 @@ def test_rbf_saturated_is_the_saturated_gaussian(x4):
     pre = pi.predict(x4)
     joint = x4.joint(pre)
     z = joint.sample(N_MC)
-    assert_prediction_mc(p, z[:, :4], saturate_points(z[:, 4:], u_max))
+    assert_prediction_matches_samples(p, z[:, :4], saturate_points(z[:, 4:], u_max))
 
 
 def test_rbf_with_angle_features(x4):
@@ -175,7 +135,7 @@ def test_rbf_with_angle_features(x4):
     # sample the joint Gaussian of [x; f(x)], apply the network to the features part
     y = augment_angles_joint(x4, f)
     z = y.sample(N_MC)
-    assert_prediction_mc(p, z[:, :4], pi.network(z[:, 4:]))
+    assert_prediction_matches_samples(p, z[:, :4], pi.network(z[:, 4:]))
 
 
 def augment_angles_joint(x: Gaussian, f: AngleFeatures) -> Gaussian:
@@ -188,14 +148,14 @@ def test_rbf_with_features_converges_to_mc_for_small_covariance():
     # moment matching of features then network is an approximation; it is close when
     # the state is nearly certain
     # (relative errors measured: 10-15 % at cov scale 0.1, 3-5 % at 0.01, 0.3 % at 0.001)
-    x = Gaussian(torch.tensor([0.3, -0.6, 0.9]), 1e-3 * correlated_cov(3, 0.9))
+    x = Gaussian(torch.tensor([0.3, -0.6, 0.9]), 1e-3 * equicorrelated_covariance(3, 0.9))
     pi = _rbf(D=3, F=1, features=AngleFeatures([1], replace=True), max_action=2.0)
     with torch.no_grad():
         pi.weights.mul_(0.4)  # keep u' off the flat top of the saturation
     p = pi.predict(x)
     s = x.sample(N_MC)
-    mc = mc_moments(s, pi(s))
-    assert_mc(p.mean, mc["mean"], mc["se_mean"], "mean")
+    mc = sample_moments(s, pi(s))
+    assert_within_se(p.mean, mc["mean"], mc["se_mean"], "mean")
     torch.testing.assert_close(p.cov.detach(), mc["cov"], atol=0, rtol=0.02)
     torch.testing.assert_close(p.cross_cov.detach(), mc["cross"], atol=0, rtol=0.02)
 
@@ -222,7 +182,9 @@ def test_zero_covariance_matches_forward(make, x4):
 def test_rbf_batch_equals_loop(features):
     pi = _rbf(D=3, features=features, max_action=1.0)
     m = torch.randn(2, 2, 3)
-    S = torch.stack([0.3 * correlated_cov(3, 0.8, seed=i) for i in range(4)]).reshape(2, 2, 3, 3)
+    S = torch.stack([0.3 * equicorrelated_covariance(3, 0.8, seed=i) for i in range(4)]).reshape(
+        2, 2, 3, 3
+    )
     p = pi.predict(Gaussian(m, S))
     assert p.cross_cov.shape == (2, 2, 3, 2)
     q = pi.predict(Gaussian(m[1, 0], S[1, 0]))

@@ -15,11 +15,13 @@ by the Monte Carlo standard error, differentiability, and clear errors on bad in
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import torch
 from torch import Tensor
 
+from torchpilco.costs.base import ExpectedCost
 from torchpilco.distributions import Gaussian, Prediction
 from torchpilco.models.gp_dynamics import GPDynamicsModel
 from torchpilco.propagation.base import Propagator
@@ -27,10 +29,15 @@ from torchpilco.propagation.base import Propagator
 __all__ = [
     "MonteCarloMoments",
     "PropagatorTestCase",
+    "assert_cost_matches_samples",
     "assert_moments_close",
+    "assert_prediction_matches_samples",
+    "assert_within_se",
     "correlated_covariance",
+    "equicorrelated_covariance",
     "make_toy_model",
     "monte_carlo_moments",
+    "sample_moments",
 ]
 
 
@@ -69,7 +76,9 @@ def make_toy_model(
     """
     g = torch.Generator().manual_seed(seed)
     X = torch.randn(n, input_dim, generator=g, dtype=dtype)
-    Y = _toy_functions(X, output_dim) + noise_std * torch.randn(n, output_dim, generator=g, dtype=dtype)
+    Y = _toy_functions(X, output_dim) + noise_std * torch.randn(
+        n, output_dim, generator=g, dtype=dtype
+    )
     model = GPDynamicsModel(X.to(device), Y.to(device))
     if fit:
         model.fit(max_iter=60)
@@ -88,6 +97,89 @@ def correlated_covariance(
     corr = correlation ** (idx[:, None] - idx[None, :]).abs()
     std = scale * (1.0 + 0.5 * torch.cos(idx))
     return std[:, None] * corr * std[None, :]
+
+
+def equicorrelated_covariance(d: int, rho: float = 0.9, scales=None, seed: int = 0) -> Tensor:
+    """A `d x d` covariance whose correlations all have magnitude ``rho`` (random signs).
+
+    Args:
+        d: dimension.
+        rho: correlation magnitude in ``[0, 1)``.
+        scales: `d` standard deviations (default ``linspace(0.5, 1.2, d)``).
+        seed: seed of the signs.
+    """
+    g = torch.Generator().manual_seed(seed)
+    sign = torch.where(torch.rand(d, generator=g) < 0.5, -1.0, 1.0)
+    R = (1 - rho) * torch.eye(d) + rho * torch.outer(sign, sign)
+    s = torch.linspace(0.5, 1.2, d) if scales is None else torch.as_tensor(scales)
+    return s[:, None] * R * s[None, :]
+
+
+def sample_moments(x: Tensor, y: Tensor) -> dict[str, Tensor]:
+    """Sample mean, covariance and cross-covariance of paired samples, with standard errors.
+
+    Args:
+        x: `N x q` input samples.
+        y: `N x p` output samples.
+
+    Returns:
+        ``mean`` `p`, ``cov`` `p x p`, ``cross`` `q x p` (``cov[x, y]``) and their standard
+        errors ``se_mean``, ``se_cov``, ``se_cross``.
+    """
+    n = y.shape[0]
+    yc = y - y.mean(0)
+    xc = x - x.mean(0)
+    cov = yc.T @ yc / (n - 1)
+    cross = xc.T @ yc / (n - 1)
+    y2, x2 = yc * yc, xc * xc
+    return {
+        "mean": y.mean(0),
+        "se_mean": yc.std(0) / math.sqrt(n),
+        "cov": cov,
+        "se_cov": ((y2.T @ y2 / n - cov**2).clamp_min(0) / n).sqrt(),
+        "cross": cross,
+        "se_cross": ((x2.T @ y2 / n - cross**2).clamp_min(0) / n).sqrt(),
+    }
+
+
+def assert_within_se(value: Tensor, mc: Tensor, se: Tensor, name: str, k: float = 5.0) -> None:
+    """Assert ``|value - mc| <= k se`` element-wise (plus a round-off floor)."""
+    value = value.detach()
+    err = (value - mc).abs()
+    tol = k * se + 1e-9 * (1 + mc.abs())
+    ratio = (err / tol).max().item()
+    assert ratio <= 1.0, f"{name}: max |err| / tol = {ratio:.3g}, max err {err.max().item():.3g}"
+
+
+def assert_prediction_matches_samples(
+    pred: Prediction, x_samples: Tensor, y_samples: Tensor, k: float = 5.0
+) -> None:
+    """Assert a :class:`Prediction` within ``k`` standard errors of paired samples (`N x q`, `N x p`)."""
+    mc = sample_moments(x_samples, y_samples)
+    assert_within_se(pred.mean, mc["mean"], mc["se_mean"], "mean", k)
+    assert_within_se(pred.cov, mc["cov"], mc["se_cov"], "cov", k)
+    assert_within_se(pred.cross_cov, mc["cross"], mc["se_cross"], "cross_cov", k)
+
+
+def assert_cost_matches_samples(
+    expected: ExpectedCost, c: Tensor, name: str = "", k: float = 5.0
+) -> None:
+    """Assert ``expected.mean`` and ``.var`` within ``k`` standard errors of `N` cost samples ``c``."""
+    n = c.shape[0]
+    mu = c.mean()
+    cc = c - mu
+    var = cc.pow(2).sum() / (n - 1)
+    se_mean = var.sqrt() / math.sqrt(n)
+    se_var = ((cc.pow(4).mean() - var**2).clamp_min(0) / n).sqrt()
+    for what, a, b, se in (
+        ("mean", expected.mean, mu, se_mean),
+        ("var", expected.var, var, se_var),
+    ):
+        err = (a.detach() - b).abs().item()
+        tol = k * se.item() + 1e-10
+        assert err <= tol, (
+            f"{name} {what}: {a.item():.6g} vs MC {b.item():.6g} (err/tol {err / tol:.3g})"
+        )
 
 
 @dataclass

@@ -48,6 +48,7 @@ from __future__ import annotations
 import itertools
 from collections.abc import Callable, Sequence
 from numbers import Real
+from typing import cast
 
 import torch
 from torch import Tensor, nn
@@ -340,16 +341,16 @@ class QuadraticCost(_QuadraticFormCost):
 # --------------------------------------------------------------------------------------
 def _terms(c: Cost) -> list[tuple[float, Cost]]:
     if isinstance(c, SumCost):
-        return list(zip(c.coefficients, c.costs, strict=True))
+        return list(zip(c.coefficients, c.terms, strict=True))
     return [(1.0, c)]
 
 
 def _pair_exact(a: Cost, b: Cost) -> bool:
     """Whether :func:`_pair_cov` knows ``cov[a, b]`` exactly."""
     if isinstance(a, SumCost):
-        return all(_pair_exact(c, b) for c in a.costs)
+        return all(_pair_exact(c, b) for c in a.terms)
     if isinstance(b, SumCost):
-        return all(_pair_exact(a, c) for c in b.costs)
+        return all(_pair_exact(a, c) for c in b.terms)
     if isinstance(a, _QuadraticFormCost) and isinstance(b, _QuadraticFormCost):
         return True
     if isinstance(a, AugmentedCost) and isinstance(b, AugmentedCost) and a.augment is b.augment:
@@ -361,13 +362,13 @@ def _pair_cov(a: Cost, b: Cost, x: Gaussian) -> Tensor | None:
     """``cov[c_a(x), c_b(x)]`` (`...`) for Gaussian ``x``, or None if not known exactly."""
     # 1. sums expand linearly
     if isinstance(a, SumCost) or isinstance(b, SumCost):
-        total = 0.0
+        covs = []
         for (ka, ca), (kb, cb) in itertools.product(_terms(a), _terms(b)):
             c = _pair_cov(ca, cb, x)
             if c is None:
                 return None
-            total = total + ka * kb * c
-        return total
+            covs.append(ka * kb * c)
+        return torch.stack(torch.broadcast_tensors(*covs)).sum(0)
     # 2. costs of the same features
     if isinstance(a, AugmentedCost) and isinstance(b, AugmentedCost) and a.augment is b.augment:
         return _pair_cov(a.base, b.base, a._features(x))
@@ -433,7 +434,8 @@ class SumCost(_CostArithmetic, Cost):
         coefficients = [1.0] * len(costs) if coefficients is None else list(coefficients)
         if len(coefficients) != len(costs):
             raise ValueError(f"{len(costs)} costs but {len(coefficients)} coefficients")
-        flat_costs, flat_coeffs = [], []
+        flat_costs: list[Cost] = []
+        flat_coeffs: list[float] = []
         for c, k in zip(costs, coefficients, strict=True):
             if not isinstance(c, Cost):
                 raise TypeError(f"SumCost takes Costs, got {type(c).__name__}")
@@ -444,7 +446,7 @@ class SumCost(_CostArithmetic, Cost):
             ):
                 raise TypeError(f"coefficients must be finite real numbers, got {k!r}")
             if isinstance(c, SumCost):
-                flat_costs += list(c.costs)
+                flat_costs += c.terms
                 flat_coeffs += [float(k) * kk for kk in c.coefficients]
             else:
                 flat_costs.append(c)
@@ -453,13 +455,22 @@ class SumCost(_CostArithmetic, Cost):
         self.coefficients = flat_coeffs
 
     @property
+    def terms(self) -> list[Cost]:
+        """The costs ``c_k`` (as a list; ``costs`` is the ModuleList holding them)."""
+        return cast(list[Cost], list(self.costs))
+
+    @property
     def exact_variance(self) -> bool:
         """True if every cross term of the variance is computed exactly."""
-        return all(_pair_exact(a, b) for a, b in itertools.combinations(self.costs, 2))
+        return all(_pair_exact(a, b) for a, b in itertools.combinations(self.terms, 2))
 
     def forward(self, x: Tensor) -> Tensor:
         """Cost `...` of states `... x D`."""
-        return sum(k * c(x) for k, c in zip(self.coefficients, self.costs, strict=True))
+        ks, costs = self.coefficients, self.terms
+        c = ks[0] * costs[0](x)
+        for k, ck in zip(ks[1:], costs[1:], strict=True):
+            c = c + k * ck(x)
+        return c
 
     def expected(self, x: Gaussian) -> ExpectedCost:
         """``E[c]`` and ``var[c]`` (`...` each) for a Gaussian (mean `... x D`)."""
@@ -467,13 +478,16 @@ class SumCost(_CostArithmetic, Cost):
         if isinstance(x, Particles):
             return _particle_moments(self, x)
         # 1. the terms' own moments
-        parts = [c.expected(x) for c in self.costs]
+        costs = self.terms
+        parts = [c.expected(x) for c in costs]
         ks = self.coefficients
-        mean = sum(k * p.mean for k, p in zip(ks, parts, strict=True))
-        var = sum(k * k * p.var for k, p in zip(ks, parts, strict=True))
+        mean, var = ks[0] * parts[0].mean, ks[0] ** 2 * parts[0].var
+        for k, p in zip(ks[1:], parts[1:], strict=True):
+            mean = mean + k * p.mean
+            var = var + k * k * p.var
         # 2. cross terms where known exactly
-        for i, j in itertools.combinations(range(len(self.costs)), 2):
-            c = _pair_cov(self.costs[i], self.costs[j], x)
+        for i, j in itertools.combinations(range(len(costs)), 2):
+            c = _pair_cov(costs[i], costs[j], x)
             if c is not None:
                 var = var + 2 * ks[i] * ks[j] * c
         return ExpectedCost(mean, var.clamp_min(0.0))
@@ -495,13 +509,20 @@ class AugmentedCost(_CostArithmetic, Cost):
         points: the deterministic map on `... x D` points, needed by ``forward`` and
             Particles when ``augment`` is a plain callable.
 
-    Example (the compass gait's hip height ``l cos th_st`` from state dim 0):
+    Example (the compass gait: hip height ``l cos th_st`` near ``l`` and hip velocity
+    ``l cos th_st dth_st`` near 1 m/s, state ``[th_st, th_sw, dth_st, dth_sw]``; the
+    two costs share one feature map, so their sum's variance is exact):
         >>> import torch
-        >>> from torchpilco.features import AngleFeatures, ChainFeatures, LinearFeatures
+        >>> from torchpilco.features import ChainFeatures, LinearFeatures, TrigFeatures
         >>> from torchpilco.costs import AugmentedCost, SaturatingCost
-        >>> l = 1.0
-        >>> hip = ChainFeatures(AngleFeatures([0]), LinearFeatures(torch.tensor([[0, 0, 0, 0, 0, l]])))
-        >>> cost = AugmentedCost(SaturatingCost(target=[l], weight=[4.0]), hip)
+        >>> trig = TrigFeatures([0], products=[(2, 0)], keep_state=False)
+        >>> # trig = [sin th, cos th, dth sin th, dth cos th]; hip = [y_h, dx_h]
+        >>> hip = ChainFeatures(trig, LinearFeatures(torch.tensor([[0, 1.0, 0, 0], [0, 0, 0, 1.0]])))
+        >>> height = AugmentedCost(SaturatingCost([1.0], [4.0], dims=[0]), hip)
+        >>> speed = AugmentedCost(SaturatingCost([1.0], [1.0], dims=[1]), hip)
+        >>> cost = height + 0.5 * speed
+        >>> cost.exact_variance
+        True
     """
 
     def __init__(

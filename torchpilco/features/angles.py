@@ -27,6 +27,7 @@ from __future__ import annotations
 import math
 from abc import ABC, abstractmethod
 from collections.abc import Sequence
+from typing import cast
 
 import torch
 from torch import Tensor, nn
@@ -424,21 +425,27 @@ class ChainFeatures(FeatureMap):
                 raise TypeError(f"ChainFeatures takes FeatureMaps, got {type(f).__name__}")
         self.maps = nn.ModuleList(maps)
 
+    @property
+    def stages(self) -> list[FeatureMap]:
+        """The feature maps, first to last."""
+        return cast(list[FeatureMap], list(self.maps))
+
     def out_dim(self, in_dim: int) -> int:
-        for f in self.maps:
+        for f in self.stages:
             in_dim = f.out_dim(in_dim)
         return in_dim
 
     def points(self, x: Tensor) -> Tensor:
-        for f in self.maps:
+        for f in self.stages:
             x = f.points(x)
         return x
 
     def moments(self, mean: Tensor, cov: Tensor) -> tuple[Tensor, Tensor, Tensor]:
-        J = None
-        for f in self.maps:
+        first, *rest = self.stages
+        mean, cov, J = first.moments(mean, cov)
+        for f in rest:
             mean, cov, J_f = f.moments(mean, cov)
-            J = J_f if J is None else J @ J_f
+            J = J @ J_f
         return mean, cov, J
 
 
@@ -480,8 +487,8 @@ class TrigFeatures(FeatureMap):
         super().__init__()
         self.angle_dims = _check_index(angle_dims, None, "angle_dims")
         pairs = []
-        for pair in products:
-            pair = tuple(pair)
+        for given in products:
+            pair = tuple(given)
             if len(pair) != 2:
                 raise ValueError(f"products must be pairs (j, i), got {pair!r}")
             j, i = (_check_index([k], None, "products")[0] for k in pair)

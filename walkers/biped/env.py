@@ -212,6 +212,9 @@ def _flat_feet_pose(m: mujoco.MjModel, d: mujoco.MjData, hip: float, knee: float
 @functools.lru_cache(maxsize=16)
 def _standing_state_cached(params: BipedParams) -> tuple[tuple[float, ...], tuple[float, ...]]:
     m = load_model(params)
+    # Heavy extra damping on every degree of freedom lets the biped come to rest quickly;
+    # it changes the path to the static equilibrium, not the equilibrium itself.
+    m.dof_damping[:] += 2.0
     d = mujoco.MjData(m)
     _flat_feet_pose(m, d, params.stand_hip, params.stand_knee)
     hq = [m.joint(f"{s}_hip").qposadr[0] for s in SIDES]
@@ -231,9 +234,10 @@ def standing_state(params: BipedParams | None = None) -> tuple[np.ndarray, np.nd
     """The settled standing state (cached per parameter set).
 
     Starting from ``(stand_hip, stand_knee)`` with flat feet, the model is simulated for
-    ``settle_time`` seconds while a hip PD (``hold_kp``, ``hold_kd``) holds both hips at
-    ``stand_hip``; knees and ankles settle on their springs. The trunk is then moved back
-    to ``x = 0``.
+    ``settle_time`` seconds, with 2 N s/m (N m s/rad) of extra damping on every degree of
+    freedom, while a hip PD (``hold_kp``, ``hold_kd``) holds both hips at ``stand_hip``;
+    knees and ankles settle on their springs into the static equilibrium. The trunk is then
+    moved back to ``x = 0``.
 
     Args:
         params: the parameters; ``None`` for the defaults.

@@ -32,6 +32,11 @@
     <geom contype="2" conaffinity="1" condim="3" friction="1.0 0.005 0.0001" solref="0.004 1"/>
     <site size="0.006" rgba="0.1 0.1 0.1 1"/>
     <tendon width="0.002"/>
+    <default class="foot">
+      <!-- contacts are listed from 0.5 mm above the floor (margin) but push only below 0 (gap):
+           "flight" means all four foot spheres are more than 0.5 mm above the floor -->
+      <geom margin="0.0005" gap="0.0005"/>
+    </default>
     <default class="passive">
       <joint damping="0.02"/>
     </default>
@@ -108,9 +113,9 @@
             <joint name="left_ankle" type="hinge" axis="0 -1 0" range="-1.0 0.9" class="passive"/>
             <geom name="left_foot" type="capsule" fromto="-0.03 0 -0.03 0.08 0 -0.03" size="0.008"
                   mass="0.05" rgba="0.2 0.4 0.9 1" contype="0" conaffinity="0"/>
-            <geom name="left_heel" type="sphere" pos="-0.03 0 -0.03" size="0.01" mass="0"
+            <geom name="left_heel" class="foot" type="sphere" pos="-0.03 0 -0.03" size="0.01" mass="0"
                   rgba="0.2 0.4 0.9 1"/>
-            <geom name="left_ball" type="sphere" pos="0.08 0 -0.03" size="0.01" mass="0"
+            <geom name="left_ball" class="foot" type="sphere" pos="0.08 0 -0.03" size="0.01" mass="0"
                   rgba="0.2 0.4 0.9 1"/>
             <site name="left_ankle" pos="0 0 0"/>
             <site name="left_heel" pos="-0.03 0 -0.03"/>
@@ -150,9 +155,9 @@
             <joint name="right_ankle" type="hinge" axis="0 -1 0" range="-1.0 0.9" class="passive"/>
             <geom name="right_foot" type="capsule" fromto="-0.03 0 -0.03 0.08 0 -0.03" size="0.008"
                   mass="0.05" rgba="0.9 0.25 0.2 1" contype="0" conaffinity="0"/>
-            <geom name="right_heel" type="sphere" pos="-0.03 0 -0.03" size="0.01" mass="0"
+            <geom name="right_heel" class="foot" type="sphere" pos="-0.03 0 -0.03" size="0.01" mass="0"
                   rgba="0.9 0.25 0.2 1"/>
-            <geom name="right_ball" type="sphere" pos="0.08 0 -0.03" size="0.01" mass="0"
+            <geom name="right_ball" class="foot" type="sphere" pos="0.08 0 -0.03" size="0.01" mass="0"
                   rgba="0.9 0.25 0.2 1"/>
             <site name="right_ankle" pos="0 0 0"/>
             <site name="right_heel" pos="-0.03 0 -0.03"/>
