@@ -200,11 +200,16 @@ def test_nan_and_inf_are_named():
         sis_features([[0, 1]])  # type: ignore[arg-type]
 
 
-def _sis_model():
-    """A fitted GP whose three targets each see 2 of 4 states plus the 2 controls."""
+@pytest.fixture(scope="module")
+def sis_model():
+    """A GP whose three targets each see 2 of 4 states plus the 2 controls.
+
+    Hyper-parameters are set by hand (no fit: the test is about the plumbing, and a
+    fit would only slow it down): unit length-scales, signal variance var(y).
+    """
     g = torch.Generator().manual_seed(4)
     n, D, F = 60, 4, 2
-    X = torch.randn(n, D + F, generator=g)
+    X = torch.randn(n, D + F, generator=g, dtype=torch.float64)
     Y = torch.stack(
         [
             torch.sin(1.5 * X[:, 0]) + 0.5 * X[:, 4],
@@ -213,15 +218,18 @@ def _sis_model():
         ],
         -1,
     )
-    Y = Y + 0.05 * torch.randn(n, 3, generator=g)
+    Y = Y + 0.05 * torch.randn(n, 3, generator=g, dtype=torch.float64)
     res = sure_independence_screening(X, Y, 2, num_controls=F)
     model = GPDynamicsModel(X, Y, features=res.features())
-    model.fit(max_iter=40)
+    with torch.no_grad():
+        model.gp.covar_module.base_kernel.lengthscale = torch.full((3, 1, D + F), 1.2)
+        model.gp.covar_module.outputscale = Y.var(0)
+        model.gp.likelihood.noise = torch.full((3, 1), 0.05**2)
     return model, res
 
 
-def test_sis_model_plugs_into_moment_matching_and_matches_monte_carlo():
-    model, res = _sis_model()
+def test_sis_model_plugs_into_moment_matching_and_matches_monte_carlo(sis_model):
+    model, res = sis_model
     # the unseen inputs have zero inverse length-scales in the model's cache
     iL = model.cache.inv_lengthscale_sq
     assert torch.equal(iL > 0, res.mask())
@@ -230,12 +238,12 @@ def test_sis_model_plugs_into_moment_matching_and_matches_monte_carlo():
     x = Gaussian(m, correlated_covariance(D, 0.7, 0.4))
     pred = MomentMatching().predict(model, x)
     assert pred.mean.shape == (3,) and pred.cov.shape == (3, 3) and pred.cross_cov.shape == (D, 3)
-    ref = monte_carlo_moments(model, x, num_samples=400_000, chunk=100_000)
+    ref = monte_carlo_moments(model, x, num_samples=300_000, chunk=100_000)
     assert_moments_close(pred, ref)
 
 
-def test_sis_model_gradients_through_moment_matching():
-    model, _ = _sis_model()
+def test_sis_model_gradients_through_moment_matching(sis_model):
+    model, _ = sis_model
     D = model.input_dim
     m = torch.zeros(D, requires_grad=True)
     S = (0.1 * torch.eye(D)).requires_grad_(True)

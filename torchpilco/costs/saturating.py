@@ -123,55 +123,9 @@ def _particle_moments(cost: Cost, x: Particles) -> ExpectedCost:
 
 
 # --------------------------------------------------------------------------------------
-# arithmetic on costs
-# --------------------------------------------------------------------------------------
-class _CostArithmetic:
-    """``a + b``, ``a - b``, ``k * a``, ``a / k``, ``-a`` and ``sum([...])`` give SumCosts."""
-
-    def __add__(self, other):
-        if isinstance(other, Real) and not isinstance(other, bool) and other == 0:
-            return self  # sum() starts from 0
-        if isinstance(other, Cost):
-            return SumCost([self, other])
-        return NotImplemented
-
-    def __radd__(self, other):
-        if isinstance(other, Real) and not isinstance(other, bool) and other == 0:
-            return self
-        if isinstance(other, Cost):
-            return SumCost([other, self])
-        return NotImplemented
-
-    def __sub__(self, other):
-        if isinstance(other, Cost):
-            return SumCost([self, other], [1.0, -1.0])
-        return NotImplemented
-
-    def __rsub__(self, other):
-        if isinstance(other, Cost):
-            return SumCost([other, self], [1.0, -1.0])
-        return NotImplemented
-
-    def __mul__(self, k):
-        if isinstance(k, Real) and not isinstance(k, bool):
-            return SumCost([self], [float(k)])
-        return NotImplemented
-
-    __rmul__ = __mul__
-
-    def __truediv__(self, k):
-        if isinstance(k, Real) and not isinstance(k, bool):
-            return SumCost([self], [1.0 / float(k)])
-        return NotImplemented
-
-    def __neg__(self):
-        return SumCost([self], [-1.0])
-
-
-# --------------------------------------------------------------------------------------
 # saturating and quadratic costs
 # --------------------------------------------------------------------------------------
-class _QuadraticFormCost(_CostArithmetic, Cost):
+class _QuadraticFormCost(Cost):
     """Shared part of costs built on ``(y - z)^T W (y - z)`` of selected features ``y``."""
 
     target: Tensor
@@ -413,7 +367,7 @@ def _pair_cov(a: Cost, b: Cost, x: Gaussian) -> Tensor | None:
 # --------------------------------------------------------------------------------------
 # sums and feature maps
 # --------------------------------------------------------------------------------------
-class SumCost(_CostArithmetic, Cost):
+class SumCost(Cost):
     """A weighted sum ``c = sum_k a_k c_k`` of costs.
 
     Nested sums are flattened. The mean is exact; the variance includes the exact
@@ -496,7 +450,7 @@ class SumCost(_CostArithmetic, Cost):
         return f"coefficients={self.coefficients}"
 
 
-class AugmentedCost(_CostArithmetic, Cost):
+class AugmentedCost(Cost):
     """A cost of features: ``c(x) = base(f(x))``.
 
     For a Gaussian state, ``f(x)`` is moment matched to a Gaussian first and the base

@@ -244,7 +244,7 @@ def sure_independence_screening(
     device = rho.device
     state_idx = torch.as_tensor(states, dtype=torch.long, device=device)
     ctrl_idx = torch.as_tensor(controls, dtype=torch.long, device=device)
-    abs_rho = rho[state_idx].abs().mT  # E x D
+    abs_rho = rho[state_idx].abs().mT.contiguous()  # E x D (contiguous: sorting rows is 5x faster)
     order = torch.sort(abs_rho, dim=-1, descending=True, stable=True).indices
     ranking = state_idx[order]  # E x D, input column indices
     scores = abs_rho.gather(-1, order[:, :d])
