@@ -14,6 +14,11 @@ intermediate). Each measurement runs in a fresh subprocess so that its peak
 resident memory is its own. Where the plain chain would not fit in memory it runs
 fewer steps and the table says so (memory grows linearly in the steps).
 
+With ``--objective`` (or by default after the table above) it also times the full
+PILCO objective: the expected saturating cost summed over a 40-step moment-matching
+rollout through the GP and a 50-basis RBF policy (F = 1), forward and forward +
+gradient with respect to the policy parameters, for (D, n) = (4, 200) and (8, 450).
+
 Usage::
 
     python benchmarks/propagation.py            # the full table (about 10 minutes on 2 cores)
@@ -173,6 +178,88 @@ def worker(impl: str, n: int, Din: int, E: int, mode: str, steps: int, repeats: 
     return out
 
 
+OBJECTIVE_CONFIGS = [(4, 200), (8, 450)]
+
+
+def objective_worker(D: int, n: int, repeats: int, propagator: str = "moment_matching") -> dict:
+    """Time ``J(theta) = sum_t E[c(x_t)]`` over a 40-step rollout, and its gradient."""
+    import torchpilco as tp
+
+    torch.set_default_dtype(torch.float64)
+    model = _model(n, D + 1, D)
+    g = torch.Generator().manual_seed(2)
+    policy = tp.RBFPolicy(D, 1, 50, max_action=20.0, generator=g)
+    with torch.no_grad():  # a policy of moderate gains, so that the rollout stays in the data
+        policy.centres.mul_(0.5)
+        policy.weights.mul_(0.1)
+        policy.log_lengthscales.fill_(0.0)
+    cost = tp.SaturatingCost(torch.zeros(D), torch.eye(D))
+    prop = {
+        "moment_matching": tp.MomentMatching(),
+        "particles": tp.ParticleSampling(500, seed=0),
+        "linearization": tp.Linearization(),
+    }[propagator]
+    x0 = tp.Gaussian(0.1 * torch.ones(D), 1e-2 * torch.eye(D))
+
+    def J():
+        states = prop.rollout(model, policy, x0, CHAIN)
+        return sum(cost.expected(s).mean for s in states)
+
+    with torch.no_grad():
+        J()
+    J().backward()
+    base = _rss_bytes()
+    out = {}
+    for backward in (False, True):
+        times = []
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            if backward:
+                policy.zero_grad()
+                J().backward()
+            else:
+                with torch.no_grad():
+                    J()
+            times.append(time.perf_counter() - t0)
+        out["fwd_bwd" if backward else "fwd"] = sorted(times)[len(times) // 2]
+    out["peak_bytes"] = max(0, resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024 - base)
+    out["num_policy_parameters"] = policy.num_parameters
+    return out
+
+
+def _spawn_objective(D, n, repeats, propagator) -> dict:
+    cmd = [sys.executable, __file__, "--objective-worker", str(D), str(n), propagator]
+    cmd += ["--repeats", str(repeats)]
+    res = subprocess.run(cmd, capture_output=True, text=True, check=False)
+    if res.returncode != 0:
+        return {"error": (res.stderr.strip().splitlines() or ["killed"])[-1]}
+    return json.loads(res.stdout.strip().splitlines()[-1])
+
+
+def print_objective_table(repeats: int, propagators: list[str]) -> list[dict]:
+    """The full-objective timings (issue targets: 40 ms at (4, 200), 0.7 s at (8, 450))."""
+    print()
+    print(f"Full objective: sum of E[saturating cost] over a {CHAIN}-step rollout, GP + RBF policy")
+    print("(50 bases, F = 1), gradient w.r.t. the policy parameters.")
+    print()
+    hdr = f"{'(D, n)':>10} {'propagator':>16} {'fwd':>12} {'fwd+grad':>12} {'peak memory':>12}"
+    print(hdr)
+    print("-" * len(hdr))
+    rows = []
+    for D, n in OBJECTIVE_CONFIGS:
+        for prop in propagators:
+            r = _spawn_objective(D, n, repeats, prop)
+            rows.append({"D": D, "n": n, "propagator": prop, **r})
+            if "error" in r:
+                print(f"{(D, n)!s:>10} {prop:>16} failed: {r['error']}")
+                continue
+            print(
+                f"{(D, n)!s:>10} {prop:>16} {_fmt_t(r['fwd'])} {_fmt_t(r['fwd_bwd'])} "
+                f"{_fmt_m(r['peak_bytes']):>12}"
+            )
+    return rows
+
+
 def _spawn(impl, n, Din, E, mode, steps, repeats) -> dict:
     cmd = [sys.executable, __file__, "--worker", impl, str(n), str(Din), str(E), mode, str(steps)]
     cmd += ["--repeats", str(repeats)]
@@ -191,15 +278,29 @@ def _fmt_m(b):
 
 
 def main(argv=None) -> None:
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     p.add_argument("--quick", action="store_true", help="the smallest configuration only")
     p.add_argument("--worker", nargs=6, metavar=("IMPL", "N", "DIN", "E", "MODE", "STEPS"))
+    p.add_argument("--objective-worker", nargs=3, metavar=("D", "N", "PROPAGATOR"))
+    p.add_argument("--objective", action="store_true", help="only the full-objective table")
+    p.add_argument(
+        "--propagators", default="moment_matching", help="comma-separated, for the objective table"
+    )
     p.add_argument("--repeats", type=int, default=3)
     p.add_argument("--json", help="also write the results to this JSON file")
     args = p.parse_args(argv)
     if args.worker:
         impl, n, Din, E, mode, steps = args.worker
         print(json.dumps(worker(impl, int(n), int(Din), int(E), mode, int(steps), args.repeats)))
+        return
+    if args.objective_worker:
+        D, n, prop = args.objective_worker
+        print(json.dumps(objective_worker(int(D), int(n), args.repeats, prop)))
+        return
+    if args.objective:
+        print_objective_table(args.repeats, args.propagators.split(","))
         return
 
     configs = CONFIGS[:1] if args.quick else CONFIGS
@@ -219,7 +320,9 @@ def main(argv=None) -> None:
 
     print()
     print("Moment matching: custom autograd layer (tp.MomentMatching) vs plain autograd, float64,")
-    print(f"{torch.get_num_threads()} threads. Ratios are plain / custom (> 1: the layer is faster or smaller).")
+    print(
+        f"{torch.get_num_threads()} threads. Ratios are plain / custom (> 1: the layer is faster or smaller)."
+    )
     print()
     hdr = f"{'(n, D+F, E)':>14} {'what':>10} {'':>6} {'custom':>12} {'plain':>12} {'ratio':>7}"
     print(hdr)
@@ -244,10 +347,13 @@ def main(argv=None) -> None:
                 f"{cfg!s:>14} {what:>10} {'memory':>6} {_fmt_m(c['peak_bytes'])} "
                 f"{_fmt_m(pm) if pm == pm else 'failed':>12} {pm / max(c['peak_bytes'], 1):7.1f}"
             )
-        results.append({"config": cfg, "mode": mode, "custom": c, "plain": pl, "plain_steps": psteps})
+        results.append(
+            {"config": cfg, "mode": mode, "custom": c, "plain": pl, "plain_steps": psteps}
+        )
+    objective = print_objective_table(args.repeats, args.propagators.split(","))
     if args.json:
         with open(args.json, "w") as f:
-            json.dump(results, f, indent=2)
+            json.dump({"propagation": results, "objective": objective}, f, indent=2)
 
 
 if __name__ == "__main__":

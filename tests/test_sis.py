@@ -238,7 +238,7 @@ def test_sis_model_plugs_into_moment_matching_and_matches_monte_carlo(sis_model)
     x = Gaussian(m, correlated_covariance(D, 0.7, 0.4))
     pred = MomentMatching().predict(model, x)
     assert pred.mean.shape == (3,) and pred.cov.shape == (3, 3) and pred.cross_cov.shape == (D, 3)
-    ref = monte_carlo_moments(model, x, num_samples=300_000, chunk=100_000)
+    ref = monte_carlo_moments(model, x, num_samples=200_000, chunk=100_000)
     assert_moments_close(pred, ref)
 
 
@@ -251,3 +251,28 @@ def test_sis_model_gradients_through_moment_matching(sis_model):
     (pred.mean.sum() + pred.cov.trace() + pred.cross_cov.sum()).backward()
     assert torch.isfinite(m.grad).all() and torch.isfinite(S.grad).all()
     assert m.grad.abs().sum() > 0
+
+
+@pytest.mark.xfail(
+    raises=ValueError,
+    strict=False,
+    reason=(
+        "MomentMatching's factored pair terms ea_i eb_j exp(M'_ij) overflow when one target "
+        "sees an input the other does not and the input variance exceeds l^2 there (SIS models); "
+        "the exact Q_ij is bounded. Reported to the lead."
+    ),
+)
+def test_sis_model_with_broad_input_matches_monte_carlo():
+    g = torch.Generator().manual_seed(5)
+    n = 30
+    X = torch.cat([6 * torch.rand(n, 1, generator=g) - 3, torch.randn(n, 1, generator=g)], -1)
+    Y = torch.stack([torch.sin(3 * X[:, 0]), torch.cos(X[:, 1])], -1)
+    model = GPDynamicsModel(X, Y, features=[[0], [1]])
+    with torch.no_grad():
+        model.gp.covar_module.base_kernel.lengthscale = torch.tensor([[[0.05, 1.0]], [[1.0, 1.0]]])
+        model.gp.covar_module.outputscale = torch.tensor([1.0, 1.0])
+        model.gp.likelihood.noise = torch.full((2, 1), 1e-2)
+    x = Gaussian(torch.zeros(2), torch.eye(2))  # S / l^2 = 400 on input 0
+    pred = MomentMatching().predict(model, x)
+    ref = monte_carlo_moments(model, x, num_samples=200_000, chunk=100_000)
+    assert_moments_close(pred, ref)

@@ -184,6 +184,12 @@ def _parser() -> argparse.ArgumentParser:
         )
         p.add_argument("--no-progress", action="store_true", help="hide the progress bars")
         p.add_argument(
+            "--threads",
+            type=int,
+            metavar="N",
+            help="torch CPU threads (1 is often fastest: PILCO runs many small operations)",
+        )
+        p.add_argument(
             "--set",
             dest="overrides",
             action="append",
@@ -251,6 +257,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     import torch
 
     torch.set_default_dtype(torch.float64)
+    if args.threads is not None:
+        if args.threads < 1:
+            parser.error(f"--threads must be positive, got {args.threads}")
+        torch.set_num_threads(args.threads)
     result = run(config)
     summary = getattr(result, "summary", None)
     if summary:

@@ -58,7 +58,7 @@ import torch
 from torch import Tensor, nn
 
 from torchpilco.costs.base import Cost
-from torchpilco.distributions import Gaussian
+from torchpilco.distributions import Gaussian, Particles
 from torchpilco.models.gp_dynamics import FitConfig, GPDynamicsModel
 from torchpilco.propagation.base import Augmentation, Propagator
 
@@ -441,8 +441,18 @@ class PILCO:
         states = self.propagator.rollout(
             self.model, policy, self.initial_state, self.horizon, self.augment, self.policy_dims
         )
-        ec = [self.cost.expected(s) for s in states]
-        return states, torch.stack([e.mean for e in ec]), torch.stack([e.var for e in ec])
+        if any(isinstance(s, Particles) for s in states):
+            # sample moments of the cost over each step's own particles
+            ec = [self.cost.expected(s) for s in states]
+            return states, torch.stack([e.mean for e in ec]), torch.stack([e.var for e in ec])
+        # one batched call over all T+1 Gaussians (costs take `... x D` batches)
+        batch = Gaussian(
+            torch.stack([s.mean for s in states]),
+            torch.stack([s.cov for s in states]),
+            validate=False,
+        )
+        ec = self.cost.expected(batch)
+        return states, ec.mean, ec.var
 
     def objective(self) -> Tensor:
         """``J(theta) / (T+1)``: the predicted expected cost per time step (a scalar)."""
@@ -522,7 +532,7 @@ class PILCO:
             A summary: ``objective_before``, ``objective_after``, ``evaluations``,
             ``crashed``, ``message``, ``seconds``.
         """
-        from tqdm.auto import tqdm
+        from tqdm import tqdm  # the text bar: tqdm.auto warns in notebooks without ipywidgets
 
         cfg = self.config
         t0 = time.perf_counter()
@@ -680,7 +690,8 @@ class PILCO:
                 random rollouts); with ``resume`` the ones already done count.
             checkpoint_dir: where to write a checkpoint after the random rollouts and
                 after every iteration (None: no checkpoints).
-            recording: a ``.rrd`` path or a ``rerun.RecordingStream`` (None: none).
+            recording: a ``.rrd`` path (opened here and closed at the end) or an open
+                ``rerun.RecordingStream`` (flushed, left open), or None.
             resume: continue from the checkpoint in ``checkpoint_dir`` if there is one.
             state_names: `D` names of the state dimensions for the recording.
             callback: called as ``callback(learner, record)`` after each iteration,
@@ -700,6 +711,7 @@ class PILCO:
             else:
                 logger.info("no checkpoint in %s: starting afresh", checkpoint_dir)
         rec = self._open_recording(recording)
+        own_recording = rec is not None and rec is not recording
         if rec is not None:
             for r in self.records:  # earlier iterations of a resumed run
                 self._log_record(rec, r, state_names)
@@ -718,7 +730,11 @@ class PILCO:
             if stop:
                 logger.info("stopped by the callback after iteration %d", self.iteration)
                 break
-        if rec is not None:
+        if own_recording:
+            from torchpilco.logging.rerun import close_recording
+
+            close_recording(rec)
+        elif rec is not None:
             rec.flush()
         return self.records
 

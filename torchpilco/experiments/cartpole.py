@@ -118,7 +118,7 @@ def make_learner(config: CartPoleConfig):
     from torchpilco.costs import SaturatingCost
     from torchpilco.distributions import Gaussian
     from torchpilco.features.angles import AngleFeatures as PolicyAngles
-    from torchpilco.features.augmentation import AngleFeatures
+    from torchpilco.features.augmentation import AngleAugmentation
     from torchpilco.models.gp_dynamics import FitConfig
     from torchpilco.pilco import PILCO, PILCOConfig
     from torchpilco.policies import RBFPolicy
@@ -145,7 +145,7 @@ def make_learner(config: CartPoleConfig):
         dims=[0, 4, 5],
         angle_dims=[3],
     )
-    augment = AngleFeatures(4, [3])  # z = [x, dx, dtheta, theta, sin, cos]
+    augment = AngleAugmentation(4, [3])  # z = [x, dx, dtheta, theta, sin, cos]
     pcfg = PILCOConfig(
         seed=config.seed,
         dt=config.dt,
@@ -229,7 +229,6 @@ def _log_drawings(rec, learner) -> None:
         times = learner.dt * np.arange(states.shape[0])
         drawings = [cartpole_drawing(s) for s in states]
         log_line_strips_2d(rec, f"iterations/{r['iteration']:03d}/cartpole", times, drawings)
-    rec.flush()
 
 
 def run(config: CartPoleConfig) -> ExperimentResult:
@@ -243,7 +242,7 @@ def run(config: CartPoleConfig) -> ExperimentResult:
         The :class:`~torchpilco.experiments.ExperimentResult` (success per
         :func:`trial_success`).
     """
-    from torchpilco.logging.rerun import open_recording
+    from torchpilco.logging.rerun import close_recording, open_recording
 
     learner = make_learner(config)
     env = learner.env
@@ -271,4 +270,5 @@ def run(config: CartPoleConfig) -> ExperimentResult:
     )
     if rec is not None:
         _log_drawings(rec, learner)
+        close_recording(rec)
     return summarize("cartpole", config, learner)

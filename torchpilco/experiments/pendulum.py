@@ -168,7 +168,7 @@ def make_learner(config: PendulumConfig):
     from torchpilco.costs import SaturatingCost
     from torchpilco.distributions import Gaussian
     from torchpilco.features.angles import AngleFeatures as PolicyAngles
-    from torchpilco.features.augmentation import AngleFeatures
+    from torchpilco.features.augmentation import AngleAugmentation
     from torchpilco.models.gp_dynamics import FitConfig
     from torchpilco.pilco import PILCO, PILCOConfig
     from torchpilco.policies import RBFPolicy
@@ -191,7 +191,7 @@ def make_learner(config: PendulumConfig):
         dims=[2, 3],
         angle_dims=[0],
     )
-    augment = AngleFeatures(2, [0])  # z = [theta, thdot, sin, cos]
+    augment = AngleAugmentation(2, [0])  # z = [theta, thdot, sin, cos]
     pcfg = PILCOConfig(
         seed=config.seed,
         dt=config.dt,

@@ -2,7 +2,7 @@
 
 A propagator's ``augment`` (protocol :class:`~torchpilco.propagation.Augmentation`)
 maps the state Gaussian ``p(x)`` to the joint Gaussian of ``z = [x; phi(x)]`` and
-maps points ``x`` to ``z``. :class:`AngleFeatures` is that map for
+maps points ``x`` to ``z``. :class:`AngleAugmentation` is that map for
 ``phi(x) = [sin x_I; cos x_I]`` with the exact mean and covariance of math.md
 Sec. 4 (the formulas live in :mod:`torchpilco.features.angles`; this module only
 packages them for a fixed state dimension and names the parts of ``z``).
@@ -25,17 +25,19 @@ from torch import Tensor
 from torchpilco.distributions import Gaussian
 from torchpilco.features import angles
 
-__all__ = ["AngleFeatures"]
+__all__ = ["AngleAugmentation"]
 
 
-class AngleFeatures(angles.AngleFeatures):
+class AngleAugmentation(angles.AngleFeatures):
     """``z = [x; sin x_I; cos x_I]`` for a ``D``-dim state, on Gaussians and on points.
 
     Implements the :class:`~torchpilco.propagation.Augmentation` protocol:
     ``aug(Gaussian over x)`` is the exact joint Gaussian over ``z`` (`D + 2k`) and
     ``aug.points(x)`` maps `... x D` to `... x (D + 2k)`. A
     :class:`~torchpilco.distributions.Particles` input gives Particles of ``z``.
-    It is also a :class:`~torchpilco.features.angles.FeatureMap` (``replace=False``).
+    It is a :class:`~torchpilco.features.AngleFeatures` with ``replace=False`` (so also
+    a :class:`~torchpilco.features.FeatureMap`) that knows its state dimension and
+    names the parts of ``z``.
 
     Args:
         state_dim: ``D``.
@@ -43,8 +45,8 @@ class AngleFeatures(angles.AngleFeatures):
 
     Example:
         >>> import torch, torchpilco as tp
-        >>> from torchpilco.features.augmentation import AngleFeatures
-        >>> aug = AngleFeatures(4, [3])
+        >>> from torchpilco.features.augmentation import AngleAugmentation
+        >>> aug = AngleAugmentation(4, [3])
         >>> aug.dim, aug.sin_dims, aug.cos_dims
         (6, [4], [5])
     """
@@ -103,7 +105,7 @@ class AngleFeatures(angles.AngleFeatures):
 
     def _check_dim(self, d: int | None) -> None:
         if d != self.state_dim:
-            raise ValueError(f"AngleFeatures expects {self.state_dim}-dim states, got {d}")
+            raise ValueError(f"AngleAugmentation expects {self.state_dim}-dim states, got {d}")
 
     def extra_repr(self) -> str:
         return f"state_dim={self.state_dim}, angle_dims={self.angle_dims}"

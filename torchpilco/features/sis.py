@@ -131,7 +131,9 @@ def _as_matrix(x: object, name: str) -> Tensor:
     finite = torch.isfinite(x)
     if not finite.all():
         rows, cols = (~finite).nonzero(as_tuple=True)
-        where = ", ".join(f"({r}, {c})" for r, c in zip(rows[:5].tolist(), cols[:5].tolist()))
+        where = ", ".join(
+            f"({r}, {c})" for r, c in zip(rows[:5].tolist(), cols[:5].tolist(), strict=True)
+        )
         raise ValueError(f"{name} contains NaN or inf at (row, column) {where}")
     return x
 
@@ -264,7 +266,7 @@ def sure_independence_screening(
             "selection is by index order only"
         )
     if 0 < d < D:
-        tie = (abs_rho.gather(-1, order[:, d - 1 : d]) == abs_rho.gather(-1, order[:, d : d + 1]))
+        tie = abs_rho.gather(-1, order[:, d - 1 : d]) == abs_rho.gather(-1, order[:, d : d + 1])
         tie &= ~const_out.unsqueeze(-1)
         if tie.any():
             notes.append(

@@ -1,6 +1,7 @@
 """Recordings of learning runs (Rerun)."""
 
 from torchpilco.logging.rerun import (
+    close_recording,
     log_cost_curves,
     log_iteration,
     log_learning_curve,
@@ -11,6 +12,7 @@ from torchpilco.logging.rerun import (
 )
 
 __all__ = [
+    "close_recording",
     "log_cost_curves",
     "log_iteration",
     "log_learning_curve",

@@ -22,6 +22,7 @@ import rerun as rr
 
 __all__ = [
     "open_recording",
+    "close_recording",
     "log_series",
     "log_prediction",
     "log_cost_curves",
@@ -70,6 +71,12 @@ def open_recording(
     rec = rr.RecordingStream(app_id, recording_id=recording_id)
     rec.save(path)
     return rec
+
+
+def close_recording(rec: rr.RecordingStream) -> None:
+    """Flush and finish a file recording (writes the file's footer; log nothing after)."""
+    rec.flush()
+    rec.disconnect()
 
 
 def log_series(

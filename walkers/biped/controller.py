@@ -45,13 +45,13 @@ class HipOscillator:
 
     t_start: float = 1.0
     t_ramp: float = 4.0
-    amplitude: float = 0.5
-    f_start: float = 1.5
-    f_end: float = 3.0
-    offset: float = 0.15
-    stand_offset: float = 0.0
-    kp: float = 60.0
-    kd: float = 1.0
+    amplitude: float = 0.41
+    f_start: float = 1.0
+    f_end: float = 2.36
+    offset: float = 0.12
+    stand_offset: float = 0.04
+    kp: float = 56.0
+    kd: float = 0.32
     max_torque: float = 10.0
 
     def __post_init__(self) -> None:

@@ -80,7 +80,7 @@ class BipedParams:
         gas_k, gas_l0: knee-ankle back (gastrocnemius analogue).
         sol_k, sol_l0: ankle back (soleus analogue).
         ta_k, ta_l0: ankle front (tibialis anterior analogue).
-        knee_min: the knee's extension stop (rad of flexion; the XML range is [0, 1.7]).
+        knee_min: the knee's extension stop (rad of flexion; the knee range is [knee_min, 1.7]).
         knee_damping, ankle_damping, hip_damping: joint viscous damping (N m s/rad).
         trunk_pitch_stiffness, trunk_pitch_damping: the boom's torsional spring holding the
             trunk upright (N m/rad, N m s/rad).
@@ -97,28 +97,28 @@ class BipedParams:
     timestep: float = 1.0 / 3240.0
     max_hip_torque: float = 10.0
     rf_k: float = 1000.0
-    rf_l0: float = 0.4062
+    rf_l0: float = 0.3921
     ham_k: float = 1000.0
-    ham_l0: float = 0.4062
-    vas_k: float = 8000.0
-    vas_l0: float = 0.1675
-    gas_k: float = 3000.0
-    gas_l0: float = 0.29
-    sol_k: float = 3000.0
-    sol_l0: float = 0.1051
-    ta_k: float = 500.0
-    ta_l0: float = 0.1201
-    knee_min: float = 0.0
-    knee_damping: float = 0.02
-    ankle_damping: float = 0.02
+    ham_l0: float = 0.4013
+    vas_k: float = 3200.0
+    vas_l0: float = 0.1669
+    gas_k: float = 1000.0
+    gas_l0: float = 0.2759
+    sol_k: float = 20000.0
+    sol_l0: float = 0.0927
+    ta_k: float = 8000.0
+    ta_l0: float = 0.1190
+    knee_min: float = 0.08
+    knee_damping: float = 0.027
+    ankle_damping: float = 0.027
     hip_damping: float = 0.0
     trunk_pitch_stiffness: float = 100.0
     trunk_pitch_damping: float = 2.0
     friction: float = 1.0
-    stand_hip: float = 0.15
-    stand_knee: float = 0.35
-    hold_kp: float = 60.0
-    hold_kd: float = 1.0
+    stand_hip: float = 0.04
+    stand_knee: float = 0.08
+    hold_kp: float = 56.0
+    hold_kd: float = 0.32
     settle_time: float = 1.5
     fall_height: float = 0.25
     max_pitch: float = 0.6

@@ -38,7 +38,7 @@
       <geom margin="0.0005" gap="0.0005"/>
     </default>
     <default class="passive">
-      <joint damping="0.02"/>
+      <joint damping="0.027"/>
     </default>
     <default class="pulley">
       <geom type="cylinder" contype="0" conaffinity="0" mass="0" group="3" rgba="0.5 0.5 0.5 0.3"/>
@@ -100,7 +100,7 @@
         <site name="left_knee_front" pos="0.05 0 -0.2" class="side"/>
         <site name="left_knee_back" pos="-0.05 0 -0.2" class="side"/>
         <body name="left_shank" pos="0 0 -0.2">
-          <joint name="left_knee" type="hinge" axis="0 1 0" range="0 1.7" class="passive"/>
+          <joint name="left_knee" type="hinge" axis="0 1 0" range="0.08 1.7" class="passive"/>
           <geom name="left_shank" type="capsule" fromto="0 0 0 0 0 -0.2" size="0.012" mass="0.15"
                 rgba="0.2 0.4 0.9 1"/>
           <geom name="left_knee_pulley" class="pulley" fromto="0 -0.012 0 0 0.012 0" size="0.025"/>
@@ -142,7 +142,7 @@
         <site name="right_knee_front" pos="0.05 0 -0.2" class="side"/>
         <site name="right_knee_back" pos="-0.05 0 -0.2" class="side"/>
         <body name="right_shank" pos="0 0 -0.2">
-          <joint name="right_knee" type="hinge" axis="0 1 0" range="0 1.7" class="passive"/>
+          <joint name="right_knee" type="hinge" axis="0 1 0" range="0.08 1.7" class="passive"/>
           <geom name="right_shank" type="capsule" fromto="0 0 0 0 0 -0.2" size="0.012" mass="0.15"
                 rgba="0.9 0.25 0.2 1"/>
           <geom name="right_knee_pulley" class="pulley" fromto="0 -0.012 0 0 0.012 0" size="0.025"/>
@@ -172,66 +172,66 @@
 
   <tendon>
     <!-- left leg: springlength "0 l0" makes each spring pull only (no push when slack) -->
-    <spatial name="left_rf" class="bi" stiffness="1000" springlength="0 0.4062">
+    <spatial name="left_rf" class="bi" stiffness="1000" springlength="0 0.3921">
       <site site="left_pelvis_front"/>
       <geom geom="left_hip_pulley" sidesite="left_hip_front"/>
       <site site="left_rf_via"/>
       <geom geom="left_knee_pulley" sidesite="left_knee_front"/>
       <site site="left_shank_front"/>
     </spatial>
-    <spatial name="left_ham" class="bi" stiffness="1000" springlength="0 0.4062">
+    <spatial name="left_ham" class="bi" stiffness="1000" springlength="0 0.4013">
       <site site="left_pelvis_back"/>
       <geom geom="left_hip_pulley" sidesite="left_hip_back"/>
       <site site="left_ham_via"/>
       <site site="left_shank_back"/>
     </spatial>
-    <spatial name="left_vas" class="mono" stiffness="8000" springlength="0 0.1675">
+    <spatial name="left_vas" class="mono" stiffness="3200" springlength="0 0.1669">
       <site site="left_vas_o"/>
       <geom geom="left_knee_pulley" sidesite="left_knee_front"/>
       <site site="left_shank_front"/>
     </spatial>
-    <spatial name="left_gas" class="bi" stiffness="3000" springlength="0 0.29">
+    <spatial name="left_gas" class="bi" stiffness="1000" springlength="0 0.2759">
       <site site="left_gas_o"/>
       <geom geom="left_knee_pulley" sidesite="left_knee_back"/>
       <site site="left_calc"/>
     </spatial>
-    <spatial name="left_sol" class="mono" stiffness="3000" springlength="0 0.1051">
+    <spatial name="left_sol" class="mono" stiffness="20000" springlength="0 0.0927">
       <site site="left_sol_o"/>
       <site site="left_calc"/>
     </spatial>
-    <spatial name="left_ta" class="mono" stiffness="500" springlength="0 0.1201">
+    <spatial name="left_ta" class="mono" stiffness="8000" springlength="0 0.119">
       <site site="left_ta_o"/>
       <site site="left_ta_i"/>
     </spatial>
     <!-- right leg -->
-    <spatial name="right_rf" class="bi" stiffness="1000" springlength="0 0.4062">
+    <spatial name="right_rf" class="bi" stiffness="1000" springlength="0 0.3921">
       <site site="right_pelvis_front"/>
       <geom geom="right_hip_pulley" sidesite="right_hip_front"/>
       <site site="right_rf_via"/>
       <geom geom="right_knee_pulley" sidesite="right_knee_front"/>
       <site site="right_shank_front"/>
     </spatial>
-    <spatial name="right_ham" class="bi" stiffness="1000" springlength="0 0.4062">
+    <spatial name="right_ham" class="bi" stiffness="1000" springlength="0 0.4013">
       <site site="right_pelvis_back"/>
       <geom geom="right_hip_pulley" sidesite="right_hip_back"/>
       <site site="right_ham_via"/>
       <site site="right_shank_back"/>
     </spatial>
-    <spatial name="right_vas" class="mono" stiffness="8000" springlength="0 0.1675">
+    <spatial name="right_vas" class="mono" stiffness="3200" springlength="0 0.1669">
       <site site="right_vas_o"/>
       <geom geom="right_knee_pulley" sidesite="right_knee_front"/>
       <site site="right_shank_front"/>
     </spatial>
-    <spatial name="right_gas" class="bi" stiffness="3000" springlength="0 0.29">
+    <spatial name="right_gas" class="bi" stiffness="1000" springlength="0 0.2759">
       <site site="right_gas_o"/>
       <geom geom="right_knee_pulley" sidesite="right_knee_back"/>
       <site site="right_calc"/>
     </spatial>
-    <spatial name="right_sol" class="mono" stiffness="3000" springlength="0 0.1051">
+    <spatial name="right_sol" class="mono" stiffness="20000" springlength="0 0.0927">
       <site site="right_sol_o"/>
       <site site="right_calc"/>
     </spatial>
-    <spatial name="right_ta" class="mono" stiffness="500" springlength="0 0.1201">
+    <spatial name="right_ta" class="mono" stiffness="8000" springlength="0 0.119">
       <site site="right_ta_o"/>
       <site site="right_ta_i"/>
     </spatial>

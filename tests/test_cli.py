@@ -1,0 +1,188 @@
+"""The ``torchpilco`` command line: parsing, overrides, the registry and smoke runs."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+
+import pytest
+import rerun.chunk
+import torch
+
+from torchpilco import cli
+from torchpilco.pilco import CHECKPOINT_FILE
+
+
+@pytest.fixture(autouse=True)
+def _one_thread():
+    old = torch.get_num_threads()
+    yield
+    torch.set_num_threads(old)
+
+
+@dataclass
+class Toy:
+    seed: int = 0
+    iterations: int = 1
+    propagator: str = "moment_matching"
+    out: str = "runs/toy"
+    recording: str = "auto"
+    resume: bool = False
+    progress: bool = True
+    rate: float = 0.5
+    name: str | None = None
+    sizes: tuple[int, ...] = (1, 2)
+
+
+def test_parse_value_by_field_type():
+    assert cli.parse_value("3", int) == 3
+    assert cli.parse_value("2.5", float) == 2.5
+    assert cli.parse_value("off", bool) is False and cli.parse_value("True", bool) is True
+    assert cli.parse_value("none", str | None) is None
+    assert cli.parse_value("abc", str | None) == "abc"
+    assert cli.parse_value("4,5", tuple[int, ...]) == (4, 5)
+    with pytest.raises(ValueError, match="boolean"):
+        cli.parse_value("maybe", bool)
+    with pytest.raises(ValueError):
+        cli.parse_value("x", int)
+
+
+def test_build_config_overrides_and_errors():
+    cfg = cli.build_config(Toy, {"rate": "0.1", "resume": "yes", "name": "a", "sizes": "3"})
+    assert cfg == Toy(rate=0.1, resume=True, name="a", sizes=(3,))
+    with pytest.raises(ValueError, match="no field 'nope'"):
+        cli.build_config(Toy, {"nope": "1"})
+    with pytest.raises(ValueError, match="--set rate=fast"):
+        cli.build_config(Toy, {"rate": "fast"})
+
+
+def test_registry_flags_reach_the_config(capsys):
+    seen = {}
+
+    def run(config):
+        seen["config"] = config
+
+    cli.register("toy", Toy, run)
+    try:
+        argv = ["toy", "--seed", "7", "--iterations", "3", "--resume", "--out", "d"]
+        argv += ["--recording", "r.rrd", "--propagator", "particles", "--no-progress"]
+        argv += ["--set", "rate=2", "--threads", "1"]
+        assert cli.main(argv) == 0
+        expected = Toy(7, 3, "particles", "d", "r.rrd", True, False, 2.0)
+        assert seen["config"] == expected
+        assert torch.get_num_threads() == 1
+        # --show-config prints and does not run
+        seen.clear()
+        assert cli.main(["toy", "--show-config", "--set", "name=x"]) == 0
+        assert "name='x'" in capsys.readouterr().out and not seen
+        assert cli.main(["list"]) == 0
+        listing = capsys.readouterr().out
+        assert "toy: Toy" in listing and "cartpole: CartPoleConfig" in listing
+    finally:
+        cli.EXPERIMENTS.pop("toy")
+
+
+def test_parser_errors_exit_with_usage():
+    with pytest.raises(SystemExit) as err:
+        cli.main(["cartpole", "--set", "num_basis=many"])
+    assert err.value.code == 2
+    with pytest.raises(SystemExit):
+        cli.main(["cartpole", "--set", "no_equals_sign"])
+    with pytest.raises(SystemExit):
+        cli.main(["cartpole", "--propagator", "magic"])
+    with pytest.raises(SystemExit):
+        cli.main(["unknown-experiment"])
+    assert cli.main([]) == 2  # no experiment: help
+
+
+_TINY_PENDULUM = [
+    "--no-progress",
+    "--threads",
+    "1",
+    "--set",
+    "horizon=5",
+    "--set",
+    "initial_random_steps=6",
+    "--set",
+    "policy_iterations=2",
+    "--set",
+    "policy_max_evals=3",
+    "--set",
+    "fit_max_iter=10",
+    "--set",
+    "num_basis=3",
+    "--set",
+    "test_episodes=1",
+]
+
+
+def _entities(path) -> set[str]:
+    return {c.entity_path for c in rerun.chunk.RrdReader(str(path)).stream()}
+
+
+def test_pendulum_smoke_run_checkpoint_recording_and_resume(tmp_path, capsys):
+    out = tmp_path / "pend"
+    assert cli.main(["pendulum", "--iterations", "1", "--out", str(out)] + _TINY_PENDULUM) == 0
+    assert (out / CHECKPOINT_FILE).exists() and (out / "run.rrd").exists()
+    assert "task=pendulum" in capsys.readouterr().out
+    assert "/iterations/001/state/theta/actual" in _entities(out / "run.rrd")
+    # continue the same run to two iterations
+    argv = ["pendulum", "--iterations", "2", "--out", str(out), "--resume"] + _TINY_PENDULUM
+    assert cli.main(argv) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["iterations"] == 2
+    assert summary["learning_curve"]["data_seconds"] == pytest.approx([0.3, 0.55])
+    assert len(summary["test_mean_returns"]) == 2
+    ents = _entities(out / "run.rrd")  # the resumed recording holds both iterations
+    assert {"/iterations/001/cost/incurred", "/iterations/002/cost/incurred"} <= ents
+
+
+def test_cartpole_smoke_run(tmp_path):
+    out = tmp_path / "cp"
+    rrd = tmp_path / "cp.rrd"
+    argv = ["cartpole", "--iterations", "1", "--out", str(out), "--recording", str(rrd)]
+    argv += ["--no-progress", "--threads", "1", "--set", "horizon_seconds=0.3"]
+    argv += ["--set", "initial_random_seconds=0.5", "--set", "num_basis=3"]
+    argv += ["--set", "policy_iterations=2", "--set", "policy_max_evals=3"]
+    argv += ["--set", "fit_max_iter=10", "--propagator", "particles", "--set", "num_particles=20"]
+    assert cli.main(argv) == 0
+    assert (out / CHECKPOINT_FILE).exists() and rrd.exists() and not (out / "run.rrd").exists()
+    ents = _entities(rrd)
+    assert {"/iterations/001/cartpole", "/iterations/001/state/theta/mean"} <= ents
+    assert "/learning_curve/predicted" in ents
+
+
+# -- the experiments' pieces -------------------------------------------------------------------
+def test_make_propagator_by_name():
+    import torchpilco as tp
+    from torchpilco.experiments import PROPAGATORS, make_propagator
+
+    kinds = {name: type(make_propagator(name, num_particles=7, seed=2)) for name in PROPAGATORS}
+    assert kinds == {
+        "moment_matching": tp.MomentMatching,
+        "particles": tp.ParticleSampling,
+        "linearization": tp.Linearization,
+    }
+    assert make_propagator("particles", num_particles=7).num_particles == 7
+    with pytest.raises(ValueError, match="unknown propagator"):
+        make_propagator("unscented")
+
+
+def test_pendulum_wrapper_observes_the_state():
+    import math
+
+    import numpy as np
+
+    from torchpilco.experiments.pendulum import PendulumStateObservation, make_env
+
+    env = make_env(start="down", start_std=0.1)
+    assert isinstance(env, PendulumStateObservation) and env.dt == 0.05
+    obs, _ = env.reset(seed=0)
+    assert obs.shape == (2,) and abs(obs[0] - math.pi) < 0.5
+    np.testing.assert_array_equal(obs, env.unwrapped.state)
+    obs, *_ = env.step(np.array([1.0], dtype=np.float32))
+    np.testing.assert_array_equal(obs, env.unwrapped.state)
+    obs, _ = make_env().reset(seed=1)  # Gymnasium's own reset: uniform angle, |thdot| <= 1
+    assert abs(obs[0]) <= math.pi and abs(obs[1]) <= 1.0
+    with pytest.raises(ValueError, match="start"):
+        make_env(start="sideways")

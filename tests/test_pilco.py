@@ -1,0 +1,379 @@
+"""The PILCO loop: it learns, checkpoints resume losslessly, crashes keep the last good policy."""
+
+from __future__ import annotations
+
+import logging
+import math
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+from gymnasium import spaces
+
+import torchpilco as tp
+from torchpilco.costs import SaturatingCost
+from torchpilco.features.augmentation import AngleAugmentation
+from torchpilco.logging import rerun as tprr
+from torchpilco.pilco import CHECKPOINT_FILE, PILCO, OptimizationCrash, PILCOConfig
+from torchpilco.policies import LinearPolicy
+
+
+@pytest.fixture(autouse=True)
+def _one_thread():
+    """The loop is many small ops: one thread is faster on a shared 2-core machine."""
+    old = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(old)
+
+
+class Integrator(gym.Env):
+    """``x_{t+1} = x_t + gain * dt * u`` with ``u`` in [-1, 1]; reset near 0; noisy observations."""
+
+    metadata = {"render_modes": []}
+
+    def __init__(self, dt: float = 0.1, gain: float = 3.0, noise: float = 0.01):
+        self.dt, self.gain, self.noise = dt, gain, noise
+        self.action_space = spaces.Box(-1.0, 1.0, shape=(1,), dtype=np.float64)
+        self.observation_space = spaces.Box(-100.0, 100.0, shape=(1,), dtype=np.float64)
+        self.state = np.zeros(1)
+
+    def _obs(self):
+        return self.state + self.noise * self.np_random.normal(size=1)
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        self.state = 0.05 * self.np_random.normal(size=1)
+        return self._obs(), {"state": self.state.copy()}
+
+    def step(self, action):
+        u = float(np.clip(np.asarray(action).reshape(-1)[0], -1, 1))
+        self.state = self.state + self.gain * self.dt * u
+        return self._obs(), 0.0, False, False, {"state": self.state.copy()}
+
+
+def make_learner(propagator=None, seed=0, **cfg) -> PILCO:
+    """A tiny task: drive the integrator from 0 to 1 within 8 steps."""
+    env = Integrator()
+    torch.manual_seed(seed)
+    policy = LinearPolicy(1, 1, max_action=1.0)
+    with torch.no_grad():
+        policy.weight.mul_(0.1)
+        policy.bias.zero_()
+    cost = SaturatingCost(target=torch.tensor([1.0]), weight=torch.tensor([1 / 0.3**2]))
+    x0 = tp.Gaussian(torch.zeros(1), 0.05**2 * torch.eye(1))
+    defaults = dict(seed=seed, policy_iterations=12, policy_max_evals=15, progress=False)
+    defaults.update(cfg)
+    config = PILCOConfig(**defaults)
+    config.fit.max_iter = 20
+    return PILCO(env, policy, cost, propagator or tp.MomentMatching(), 8, x0, config)
+
+
+# -- learning --------------------------------------------------------------------------------
+def test_loop_learns_cost_goes_down():
+    learner = make_learner()
+    records = learner.learn(2)
+    random_cost = float(learner.episodes[0].costs.mean())
+    assert len(records) == 2 and learner.iteration == 2
+    for r in records:
+        # the optimiser improved the predicted objective, and the trial was cheaper than random
+        assert r["objective_after"] < r["objective_before"]
+        assert not r["crashed"]
+    assert records[-1]["incurred_cost"] < random_cost - 0.2
+    assert records[-1]["predicted_cost"] < 0.6
+    # the learning curve's axes: seconds of data before each trial
+    curve = learner.learning_curve()
+    assert curve["data_seconds"] == pytest.approx([0.8, 1.6])
+    assert curve["data_seconds_after"] == pytest.approx([1.6, 2.4])
+    assert learner.data_seconds == pytest.approx(2.4)
+    # the record's trajectories have the horizon's length
+    assert np.asarray(records[0]["pred_state_mean"]).shape == (9, 1)
+    assert np.asarray(records[0]["actual_states"]).shape == (9, 1)
+    assert np.asarray(records[0]["true_states"]).shape == (9, 1)
+
+
+@pytest.mark.parametrize("optimizer", ["adam", "lbfgs_restarts"])
+def test_optimizer_options(optimizer):
+    if optimizer == "adam":
+        learner = make_learner(optimizer="adam", policy_iterations=10, adam_lr=0.1)
+    else:
+        learner = make_learner(restarts=1, policy_max_evals=8)
+    learner.initial_data()
+    learner.fit_model()
+    summary = learner.optimize_policy()
+    assert summary["objective_after"] <= summary["objective_before"]
+    assert not summary["crashed"]
+    # the kept policy is the best one evaluated
+    with torch.no_grad():
+        assert learner.objective().item() == pytest.approx(summary["objective_after"], rel=1e-10)
+
+
+def test_particles_propagator_runs():
+    learner = make_learner(tp.ParticleSampling(num_particles=50, seed=1))
+    records = learner.learn(1)
+    assert math.isfinite(records[0]["predicted_cost"])
+    assert records[0]["objective_after"] <= records[0]["objective_before"]
+
+
+# -- checkpoints -----------------------------------------------------------------------------
+_QUICK = dict(policy_iterations=5, policy_max_evals=6)
+_SAME = ("data_seconds", "predicted_cost", "incurred_cost", "objective_after", "episode_seed")
+
+
+def test_checkpoint_resume_loses_nothing(tmp_path):
+    # 1. the uninterrupted run
+    full = make_learner(**_QUICK)
+    full.learn(2, checkpoint_dir=tmp_path / "full")
+    # 2. one iteration, then a fresh learner resumes and does the second
+    first = make_learner(**_QUICK)
+    first.learn(1, checkpoint_dir=tmp_path / "split")
+    assert (tmp_path / "split" / CHECKPOINT_FILE).exists()
+    assert (tmp_path / "split" / "learning_curve.json").exists()
+    resumed = make_learner(seed=0, **_QUICK)
+    with torch.no_grad():  # scramble what the checkpoint must restore
+        for p in resumed.policy.parameters():
+            p.add_(1.0)
+    np.random.seed(123)  # noqa: NPY002
+    torch.manual_seed(123)
+    resumed.learn(2, checkpoint_dir=tmp_path / "split", resume=True)
+    # 3. identical data, policy, model and learning curve
+    assert resumed.iteration == full.iteration == 2
+    assert len(resumed.episodes) == len(full.episodes) == 3
+    for a, b in zip(resumed.episodes, full.episodes, strict=True):
+        assert torch.equal(a.states, b.states) and torch.equal(a.actions, b.actions)
+    for (ka, va), (kb, vb) in zip(
+        resumed.policy.state_dict().items(), full.policy.state_dict().items(), strict=True
+    ):
+        assert ka == kb and torch.equal(va, vb)
+    for (ka, va), (kb, vb) in zip(
+        resumed.model.state_dict().items(), full.model.state_dict().items(), strict=True
+    ):
+        assert ka == kb and torch.equal(va, vb)
+    for ra, rb in zip(resumed.records, full.records, strict=True):
+        for key in _SAME:
+            assert ra[key] == rb[key], key
+    assert resumed.rng.bit_generator.state == full.rng.bit_generator.state
+
+
+def test_checkpoint_restores_global_random_states(tmp_path):
+    learner = make_learner()
+    learner.learn(0, checkpoint_dir=tmp_path)
+    torch_state = torch.get_rng_state().clone()
+    numpy_draw = np.random.get_state()[1].copy()  # noqa: NPY002
+    torch.manual_seed(99)
+    np.random.seed(99)  # noqa: NPY002
+    make_learner().resume(tmp_path)
+    assert torch.equal(torch.get_rng_state(), torch_state)
+    assert np.array_equal(np.random.get_state()[1], numpy_draw)  # noqa: NPY002
+
+
+def test_resume_without_checkpoint_starts_afresh(tmp_path):
+    learner = make_learner()
+    learner.learn(0, checkpoint_dir=tmp_path, resume=True)
+    assert len(learner.episodes) == 1 and learner.iteration == 0
+    assert (tmp_path / CHECKPOINT_FILE).exists()  # written after the random rollouts
+    with pytest.raises(FileNotFoundError, match="no checkpoint"):
+        make_learner().resume(tmp_path / "missing")
+    with pytest.raises(ValueError, match="checkpoint_dir"):
+        make_learner().learn(1, resume=True)
+
+
+def test_resume_rejects_another_task(tmp_path):
+    make_learner().learn(0, checkpoint_dir=tmp_path)
+    other = make_learner()
+    other.horizon = 5
+    with pytest.raises(ValueError, match="horizon"):
+        other.resume(tmp_path)
+
+
+# -- crashes ---------------------------------------------------------------------------------
+class Flaky(tp.MomentMatching):
+    """Moment matching that breaks down from the ``fail_at``-th rollout on."""
+
+    def __init__(self, fail_at: int, how: str = "nan"):
+        super().__init__()
+        self.fail_at, self.how, self.calls, self.armed = fail_at, how, 0, False
+
+    def rollout(self, model, policy, x0, horizon, augment=None, policy_dims=None):
+        states = super().rollout(model, policy, x0, horizon, augment, policy_dims)
+        if not self.armed:
+            return states
+        self.calls += 1
+        if self.calls >= self.fail_at:
+            if self.how == "cholesky":
+                raise torch.linalg.LinAlgError(
+                    "linalg.cholesky: The factorization could not be completed"
+                )
+            if self.how == "bug":
+                raise RuntimeError("mat1 and mat2 shapes cannot be multiplied")
+            last = states[-1]
+            states[-1] = tp.Gaussian(last.mean * math.nan, last.cov, validate=False)
+        return states
+
+
+def _armed_learner(fail_at: int, how: str = "nan") -> tuple[PILCO, Flaky]:
+    prop = Flaky(fail_at, how)
+    learner = make_learner(prop)
+    learner.initial_data()
+    learner.fit_model()
+    prop.armed = True
+    return learner, prop
+
+
+@pytest.mark.parametrize("how", ["nan", "cholesky"])
+def test_crash_keeps_best_policy_so_far(how, caplog):
+    learner, prop = _armed_learner(fail_at=6, how=how)
+    with caplog.at_level(logging.WARNING, logger="torchpilco.pilco"):
+        summary = learner.optimize_policy()
+    assert summary["crashed"]
+    assert (
+        ("non-finite" in summary["message"]) if how == "nan" else ("cholesky" in summary["message"])
+    )
+    assert "kept the last good policy" in caplog.text
+    assert summary["evaluations"] == 5  # the five good evaluations before the failure
+    # the policy kept is the best evaluated one: its objective (with a sound propagator)
+    prop.armed = False
+    with torch.no_grad():
+        assert learner.objective().item() == pytest.approx(summary["objective_after"], rel=1e-10)
+    assert summary["objective_after"] <= summary["objective_before"]
+    assert all(torch.isfinite(p).all() for p in learner.policy.parameters())
+
+
+def test_crash_at_first_evaluation_keeps_previous_policy_and_is_recorded():
+    learner, prop = _armed_learner(fail_at=1)
+    before = [p.detach().clone() for p in learner.policy.parameters()]
+    record = learner.step()  # fit, optimise (crashes), predict, apply, record
+    assert record["crashed"] and "non-finite" in record["message"]
+    for p, q in zip(learner.policy.parameters(), before, strict=True):
+        assert torch.equal(p, q)
+    assert learner.iteration == 1 and len(learner.episodes) == 2  # the loop went on
+
+
+def test_programming_errors_are_not_swallowed():
+    learner, _ = _armed_learner(fail_at=1, how="bug")
+    with pytest.raises(RuntimeError, match="shapes"):
+        learner.optimize_policy()
+
+
+def test_optimization_crash_is_runtime_error():
+    assert issubclass(OptimizationCrash, RuntimeError)
+
+
+# -- augmentation, feature selection and input checks ------------------------------------------
+def test_angle_features_moments_match_monte_carlo():
+    aug = AngleAugmentation(3, [2])
+    assert aug.dim == 5 and aug.sin_dims == [3] and aug.cos_dims == [4]
+    assert aug.without_angles() == [0, 1, 3, 4]
+    m = torch.tensor([0.3, -0.2, 2.5])
+    A = torch.tensor([[0.3, 0.0, 0.0], [0.1, 0.2, 0.0], [0.2, -0.1, 0.4]])
+    x = tp.Gaussian(m, A @ A.mT)
+    z = aug(x)
+    assert isinstance(z, tp.Gaussian) and z.dim == 5
+    N = 400_000
+    s = aug.points(x.sample(N, generator=torch.Generator().manual_seed(0)))
+    mc_mean, mc_cov = s.mean(0), torch.cov(s.mT)
+    se = (s.var(0) / N).sqrt()
+    assert ((z.mean - mc_mean).abs() < 5 * se).all()
+    # the covariance entries' standard errors, from the fourth moments
+    c = s - mc_mean
+    se_cov = ((c.unsqueeze(-1) * c.unsqueeze(-2)).var(0) / N).sqrt()
+    assert ((z.cov - mc_cov).abs() < 5 * se_cov + 1e-12).all()
+    # particles stay particles
+    p = aug(tp.Particles(x.sample(10)))
+    assert isinstance(p, tp.Particles) and p.samples.shape == (10, 5)
+
+
+def test_angle_features_reject_bad_input():
+    with pytest.raises(ValueError, match="out of range"):
+        AngleAugmentation(2, [2])
+    with pytest.raises(ValueError, match="state_dim"):
+        AngleAugmentation(0, [])
+    aug = AngleAugmentation(2, [0])
+    with pytest.raises(ValueError, match="2-dim states"):
+        aug.points(torch.zeros(3, 3))
+    with pytest.raises(ValueError, match="2-dim states"):
+        aug(tp.Gaussian(torch.zeros(3), torch.eye(3)))
+    with pytest.raises(TypeError, match="Gaussian or a Tensor"):
+        aug([0.0, 1.0])
+
+
+def test_augmented_dataset_and_feature_selection():
+    learner = make_learner()
+    learner.augment = AngleAugmentation(1, [0])
+    learner.aug_dim = learner._aug_dim()
+    learner.features = learner._features([1, 2, 3])
+    learner.policy_dims = [0]
+    learner.initial_data()
+    X, Y = learner.dataset()
+    x = learner.episodes[0].states
+    assert X.shape == (8, 4) and Y.shape == (8, 1)
+    assert torch.allclose(X[:, 1], torch.sin(x[:-1, 0])) and torch.allclose(
+        X[:, 2], torch.cos(x[:-1, 0])
+    )
+    assert torch.equal(Y, x[1:] - x[:-1])
+    model = learner.fit_model()
+    assert model.feature_mask.tolist() == [[False, True, True, True]]
+    with torch.no_grad():
+        assert math.isfinite(learner.objective().item())
+
+
+def test_bad_arguments_are_rejected():
+    env = Integrator()
+    policy = LinearPolicy(1, 1, max_action=1.0)
+    cost = SaturatingCost(target=torch.tensor([1.0]), weight=torch.tensor([1.0]))
+    x0 = tp.Gaussian(torch.zeros(1), torch.eye(1))
+    mm = tp.MomentMatching()
+    with pytest.raises(ValueError, match="horizon"):
+        PILCO(env, policy, cost, mm, 0, x0)
+    with pytest.raises(ValueError, match="initial_state"):
+        PILCO(env, policy, cost, mm, 5, tp.Gaussian(torch.zeros(2), torch.eye(2)))
+    with pytest.raises(TypeError, match="Propagator"):
+        PILCO(env, policy, cost, "moment_matching", 5, x0)
+    with pytest.raises(TypeError, match="Cost"):
+        PILCO(env, policy, lambda x: x, mm, 5, x0)
+    with pytest.raises(ValueError, match="policy_dims"):
+        PILCO(env, policy, cost, mm, 5, x0, policy_dims=[3])
+    with pytest.raises(ValueError, match="features"):
+        PILCO(env, policy, cost, mm, 5, x0, features=[7])
+    with pytest.raises(ValueError, match="optimizer"):
+        PILCO(env, policy, cost, mm, 5, x0, PILCOConfig(optimizer="sgd"))
+    with pytest.raises(ValueError, match="initial_rollouts"):
+        PILCOConfig(initial_rollouts=0).validate()
+    with pytest.raises(RuntimeError, match="no data"):
+        PILCO(env, policy, cost, mm, 5, x0).dataset()
+
+
+# -- the recording -----------------------------------------------------------------------------
+def _entities(path) -> set[str]:
+    import rerun.chunk
+
+    return {c.entity_path for c in rerun.chunk.RrdReader(str(path)).stream()}
+
+
+def test_recording_has_predictions_actuals_and_costs(tmp_path):
+    learner = make_learner()
+    learner.learn(1, recording=tmp_path / "run.rrd", state_names=["pos"])
+    ents = _entities(tmp_path / "run.rrd")
+    for leaf in ("mean", "upper", "lower", "actual"):
+        assert f"/iterations/001/state/pos/{leaf}" in ents
+    for leaf in ("predicted", "upper", "lower", "incurred"):
+        assert f"/iterations/001/cost/{leaf}" in ents
+    assert {"/learning_curve/predicted", "/learning_curve/incurred"} <= ents
+
+
+def test_rerun_helpers_check_shapes(tmp_path):
+    rec = tprr.open_recording(tmp_path / "sub" / "x.rrd")
+    t = np.arange(3) * 0.1
+    with pytest.raises(ValueError, match="same length"):
+        tprr.log_series(rec, "a", t, np.zeros(4))
+    with pytest.raises(ValueError, match="do not match"):
+        tprr.log_prediction(rec, "b", t, np.zeros((3, 2)), np.zeros((3, 1)))
+    with pytest.raises(ValueError, match="names"):
+        tprr.log_prediction(rec, "b", t, np.zeros((3, 2)), np.zeros((3, 2)), names=["a"])
+    with pytest.raises(ValueError, match="drawings"):
+        tprr.log_line_strips_2d(rec, "c", t, [[np.zeros((2, 2))]])
+    tprr.log_line_strips_2d(rec, "c", t, [[np.zeros((2, 2))]] * 3)
+    tprr.log_learning_curve(rec, 1, 2.0, 0.5, math.nan)
+    tprr.close_recording(rec)
+    assert {"/c", "/learning_curve/predicted"} <= _entities(tmp_path / "sub" / "x.rrd")
