@@ -141,15 +141,20 @@ def test_observation_matches_site_positions_and_speed_is_body_velocity():
 # standing and running
 # ----------------------------------------------------------------------------------------
 def test_it_stands():
-    """Held at the standing hip angle, the biped stays put on flat feet."""
+    """Held at the standing hip angle, the biped stays put on the balls of its feet."""
     p = BipedParams()
-    run = simulate(2.0, oscillator=HipOscillator(t_start=10.0, max_torque=p.max_hip_torque))
+    osc = HipOscillator(t_start=10.0)
+    # the oscillator's standing phase is the hold the standing state was settled with
+    assert (osc.stand_offset, osc.kp, osc.kd) == (p.stand_hip, p.hold_kp, p.hold_kd)
+    assert osc.max_torque == p.max_hip_torque
+    run = simulate(2.0, oscillator=osc)
     assert not bool(run["fell"])
     s = run["states"]
-    assert np.abs(s[:, 0]).max() < 0.02  # speed
-    assert np.abs(s[:, 1] - s[0, 1]).max() < 0.005  # body x
-    assert np.abs(s[:, 2] - s[0, 2]).max() < 0.005  # body height
-    assert run["contacts"].all(axis=1).mean() > 0.99  # heels and balls down
+    assert np.abs(s[:, 0]).max() < 0.01  # speed
+    assert np.abs(s[:, 1] - s[0, 1]).max() < 0.002  # body x
+    assert np.abs(s[:, 2] - s[0, 2]).max() < 0.002  # body height
+    c = run["contacts"]
+    assert c[:, [1, 3]].all()  # both balls stay down (the pre-stretched soleus lifts the heels)
     qpos, qvel = standing_state(p)
     assert np.abs(qvel).max() < 0.01
 
@@ -229,7 +234,7 @@ def test_env_step_info_and_errors():
     assert env.frame_skip == 54
     assert env.dt == pytest.approx(1.0 / 60.0)
     obs, info = env.reset(seed=0)
-    assert info["contacts"].shape == (4,) and info["contacts"].all()
+    assert info["contacts"].shape == (4,) and info["contacts"][[1, 3]].all()  # balls down
     assert not info["flight"]
     done, steps = False, 0
     while not done:
@@ -322,18 +327,25 @@ def test_draw_observation_and_rerun_log(dataset, tmp_path):
 
 
 def test_offscreen_render_in_a_subprocess():
-    """MuJoCo offscreen rendering (needs EGL or OSMesa); skipped where no GL is available."""
+    """MuJoCo offscreen rendering (needs EGL or OSMesa); skipped where no GL context opens."""
     code = (
-        "from walkers.biped import BipedEnv; import numpy as np;"
-        "e = BipedEnv(render_mode='rgb_array', width=64, height=48); e.reset(seed=0);"
-        "f = e.render(); e.close(); e.close();"
-        "assert f.shape == (48, 64, 3) and f.dtype == np.uint8 and f.std() > 0; print('ok')"
+        "import sys, mujoco, numpy as np\n"
+        "from walkers.biped import BipedEnv, load_model\n"
+        "try:\n"
+        "    mujoco.Renderer(load_model(), 8, 8).close()\n"
+        "except Exception as err:\n"
+        "    print('NO_GL', type(err).__name__, err); sys.exit(0)\n"
+        "e = BipedEnv(render_mode='rgb_array', width=64, height=48); e.reset(seed=0)\n"
+        "f = e.render(); e.close(); e.close()\n"
+        "assert f.shape == (48, 64, 3) and f.dtype == np.uint8 and f.std() > 0\n"
+        "print('ok')\n"
     )
     env = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
     out = subprocess.run(
         [sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=120
     )
-    if out.returncode != 0 and ("GL" in out.stderr or "EGL" in out.stderr):
-        pytest.skip(f"no offscreen OpenGL here: {out.stderr.strip().splitlines()[-1]}")
+    if out.stdout.startswith("NO_GL") or (out.returncode != 0 and "gl" in out.stderr.lower()):
+        pytest.skip(f"no offscreen OpenGL context here: {(out.stdout + out.stderr).strip()[-200:]}")
     assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "ok"
     assert BipedEnv().render() is None  # no render_mode

@@ -189,18 +189,18 @@ def test_resume_rejects_another_task(tmp_path):
 
 # -- crashes ---------------------------------------------------------------------------------
 class Flaky(tp.MomentMatching):
-    """Moment matching that breaks down from the ``fail_at``-th rollout on."""
+    """Moment matching that breaks down from the ``fail_at``-th rollout on (``once``: only then)."""
 
-    def __init__(self, fail_at: int, how: str = "nan"):
+    def __init__(self, fail_at: int, how: str = "nan", once: bool = False):
         super().__init__()
-        self.fail_at, self.how, self.calls, self.armed = fail_at, how, 0, False
+        self.fail_at, self.how, self.once, self.calls, self.armed = fail_at, how, once, 0, False
 
     def rollout(self, model, policy, x0, horizon, augment=None, policy_dims=None):
         states = super().rollout(model, policy, x0, horizon, augment, policy_dims)
         if not self.armed:
             return states
         self.calls += 1
-        if self.calls >= self.fail_at:
+        if self.calls == self.fail_at or (self.calls > self.fail_at and not self.once):
             if self.how == "cholesky":
                 raise torch.linalg.LinAlgError(
                     "linalg.cholesky: The factorization could not be completed"
@@ -212,9 +212,9 @@ class Flaky(tp.MomentMatching):
         return states
 
 
-def _armed_learner(fail_at: int, how: str = "nan") -> tuple[PILCO, Flaky]:
-    prop = Flaky(fail_at, how)
-    learner = make_learner(prop)
+def _armed_learner(fail_at: int, how: str = "nan", once: bool = False, **cfg):
+    prop = Flaky(fail_at, how, once)
+    learner = make_learner(prop, **cfg)
     learner.initial_data()
     learner.fit_model()
     prop.armed = True
@@ -232,12 +232,27 @@ def test_crash_keeps_best_policy_so_far(how, caplog):
     )
     assert "kept the last good policy" in caplog.text
     assert summary["evaluations"] == 5  # the five good evaluations before the failure
+    assert summary["crashes"] == 3  # the failure, then two retries that fail as well
     # the policy kept is the best evaluated one: its objective (with a sound propagator)
     prop.armed = False
     with torch.no_grad():
         assert learner.objective().item() == pytest.approx(summary["objective_after"], rel=1e-10)
     assert summary["objective_after"] <= summary["objective_before"]
     assert all(torch.isfinite(p).all() for p in learner.policy.parameters())
+
+
+def test_transient_crash_is_survived():
+    # one failure at the 4th evaluation: a fresh optimiser goes on from the best point
+    learner, prop = _armed_learner(fail_at=4, once=True, policy_max_evals=12)
+    summary = learner.optimize_policy()
+    assert summary["crashed"] and summary["crashes"] == 1
+    assert summary["evaluations"] > 4  # it went on after the failure
+    prop.armed = False
+    with torch.no_grad():
+        assert learner.objective().item() == pytest.approx(summary["objective_after"], rel=1e-10)
+    assert summary["objective_after"] < summary["objective_before"]
+    with pytest.raises(ValueError, match="crash_retries"):
+        PILCOConfig(crash_retries=-1).validate()
 
 
 def test_crash_at_first_evaluation_keeps_previous_policy_and_is_recorded():
@@ -377,3 +392,18 @@ def test_rerun_helpers_check_shapes(tmp_path):
     tprr.log_learning_curve(rec, 1, 2.0, 0.5, math.nan)
     tprr.close_recording(rec)
     assert {"/c", "/learning_curve/predicted"} <= _entities(tmp_path / "sub" / "x.rrd")
+
+
+def test_predicted_costs_are_the_per_step_expected_costs():
+    for prop in (tp.MomentMatching(), tp.ParticleSampling(num_particles=30, seed=0)):
+        learner = make_learner(prop)
+        learner.initial_data()
+        learner.fit_model()
+        with torch.no_grad():
+            states, mean, var = learner.predict()
+            assert len(states) == 9 and mean.shape == var.shape == (9,)
+            for s, m, v in zip(states, mean, var, strict=True):
+                e = learner.cost.expected(s)
+                assert m.item() == pytest.approx(e.mean.item(), rel=1e-12, abs=1e-15)
+                assert v.item() == pytest.approx(e.var.item(), rel=1e-12, abs=1e-15)
+            assert learner.objective().item() == pytest.approx(mean.mean().item(), rel=1e-12)

@@ -34,11 +34,14 @@ checkpoint (:meth:`PILCO.resume`, ``learn(..., resume=True)``) produces exactly
 the iterations the uninterrupted run would have produced, and re-writes the Rerun
 recording of the earlier iterations.
 
-Failures. If the policy optimisation produces a non-finite cost or gradient, or
-a linear-algebra error (a failed Cholesky factorisation, say), the optimisation
-stops, the best policy evaluated so far (the policy it started from if none) is
-kept, a warning is logged (logger ``torchpilco.pilco``) and the iteration's record
-says ``crashed = True`` with the reason.
+Failures. If the policy optimisation meets a non-finite cost or gradient, or a
+numerical error (a failed Cholesky factorisation, a moment computation that
+overflows), the optimiser stops there; a fresh one continues from the best point
+so far with half the step (``crash_retries`` times, while evaluations are left).
+The best policy evaluated is kept (the policy the optimisation started from if
+no evaluation succeeded), a warning is logged (logger ``torchpilco.pilco``) and
+the iteration's record says ``crashed = True``, with the reasons in ``message``.
+Errors that are not numerical (a shape mismatch, say) are raised.
 """
 
 from __future__ import annotations
@@ -94,6 +97,9 @@ class PILCOConfig:
         restarts: extra optimisations from perturbed parameters (the best is kept).
         restart_noise: standard deviation of the (absolute) Gaussian perturbation of
             every policy parameter for a restart.
+        crash_retries: after a numerical failure of the optimisation, continue this
+            many times from the best point so far with a fresh optimiser (half the
+            step each time) while evaluations are left.
         fit: GP fitting settings (:class:`~torchpilco.models.FitConfig`).
         refit_from_scratch: re-initialise the GP hyper-parameters before each fit
             (PILCO's default is to start from the previous ones).
@@ -114,6 +120,7 @@ class PILCOConfig:
     adam_lr: float = 0.01
     restarts: int = 0
     restart_noise: float = 0.1
+    crash_retries: int = 2
     fit: FitConfig = field(default_factory=FitConfig)
     refit_from_scratch: bool = False
     progress: bool = True
@@ -137,6 +144,8 @@ class PILCOConfig:
             raise ValueError(f"policy_max_evals must be positive, got {self.policy_max_evals}")
         if self.restarts < 0:
             raise ValueError(f"restarts must be non-negative, got {self.restarts}")
+        if self.crash_retries < 0:
+            raise ValueError(f"crash_retries must be non-negative, got {self.crash_retries}")
         for name in ("lbfgs_lr", "adam_lr"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be positive, got {getattr(self, name)}")
@@ -197,8 +206,8 @@ _FAILURE_WORDS = ("cholesky", "positive", "singular", "nan", "inf", "finite", "l
 
 def _is_numerical_failure(err: BaseException) -> bool:
     """Whether an exception is a numerical breakdown (kept policy) rather than a bug (raised)."""
-    if isinstance(err, (OptimizationCrash, torch.linalg.LinAlgError)):
-        return True
+    if isinstance(err, (OptimizationCrash, torch.linalg.LinAlgError, ValueError)):
+        return True  # ValueErrors of the chain are checks of its numbers (NaN, PSD, ...)
     msg = str(err).lower()
     return any(w in msg for w in _FAILURE_WORDS)
 
@@ -459,34 +468,48 @@ class PILCO:
         return self.predict()[1].mean()
 
     # -- optimisation -------------------------------------------------------------------
-    def _make_optimizer(self, params: list[Tensor]) -> torch.optim.Optimizer:
+    def _make_optimizer(
+        self, params: list[Tensor], scale: float = 1.0, max_evals: int | None = None
+    ) -> torch.optim.Optimizer:
+        """A fresh optimiser; ``scale`` shrinks its (initial) step after a crash."""
         cfg = self.config
         if cfg.optimizer == "adam":
-            return torch.optim.Adam(params, lr=cfg.adam_lr)
+            return torch.optim.Adam(params, lr=cfg.adam_lr * scale)
         return torch.optim.LBFGS(
             params,
-            lr=cfg.lbfgs_lr,
+            lr=cfg.lbfgs_lr * scale,
             max_iter=cfg.policy_iterations,
-            max_eval=cfg.policy_max_evals,
+            max_eval=max_evals,
             history_size=cfg.lbfgs_history,
             tolerance_grad=1e-9,
             tolerance_change=1e-12,
             line_search_fn="strong_wolfe",
         )
 
+    def _budget(self) -> int:
+        """Objective evaluations (L-BFGS) or steps (Adam) of one optimisation run."""
+        cfg = self.config
+        if cfg.optimizer == "adam":
+            return cfg.policy_iterations
+        return cfg.policy_max_evals or int(cfg.policy_iterations * 1.25)
+
     def _optimize_once(self, pbar) -> dict[str, Any]:
         """One optimisation run from the current parameters; keeps its best point.
 
+        A numerical failure (non-finite objective or gradient, failed factorisation)
+        ends the current optimiser; up to ``crash_retries`` times a fresh one continues
+        from the best point so far with half the step, until the evaluation budget is
+        spent. The best point evaluated is kept in any case.
+
         Returns:
-            A dict with ``best`` (objective), ``start``, ``evals``, ``crashed`` and
-            ``message``.
+            A dict with ``best`` (objective), ``start``, ``evals``, ``crashes`` (their
+            messages) and ``crashed``.
         """
+        cfg = self.config
         params = _policy_params(self.policy)
-        start_values = _snapshot(params)
-        best = {"value": math.inf, "params": start_values}
-        info: dict[str, Any] = {"evals": 0, "crashed": False, "message": "", "start": math.nan}
-        opt = self._make_optimizer(params)
-        self.optimizer = opt
+        best = {"value": math.inf, "params": _snapshot(params)}
+        info: dict[str, Any] = {"evals": 0, "crashes": [], "start": math.nan}
+        budget = self._budget()
 
         def closure() -> Tensor:
             opt.zero_grad()
@@ -509,20 +532,29 @@ class PILCO:
                 pbar.set_postfix(J=f"{best['value']:.4f}")
             return J
 
-        try:
-            if isinstance(opt, torch.optim.LBFGS):
-                opt.step(closure)
-            else:
-                for _ in range(self.config.policy_iterations):
+        for attempt in range(cfg.crash_retries + 1):
+            remaining = budget - info["evals"]
+            if remaining <= 0:
+                break
+            opt = self._make_optimizer(params, 0.5**attempt, remaining)
+            self.optimizer = opt
+            try:
+                if isinstance(opt, torch.optim.LBFGS):
                     opt.step(closure)
-        except (OptimizationCrash, RuntimeError, ValueError) as err:
-            if not _is_numerical_failure(err):
-                raise
-            info["crashed"] = True
-            info["message"] = f"{type(err).__name__}: {err}"
-        # keep the best policy seen (the starting one if nothing was evaluated)
+                else:
+                    for _ in range(remaining):
+                        opt.step(closure)
+                break  # finished normally
+            except (OptimizationCrash, RuntimeError, ValueError) as err:
+                if not _is_numerical_failure(err):
+                    raise
+                info["crashes"].append(f"{type(err).__name__}: {err}")
+                logger.info("optimisation failed (%s); continuing from the best point", err)
+                # go on from the best point seen (the start if nothing was evaluated)
+                _restore(params, best["params"])
         _restore(params, best["params"])
         info["best"] = best["value"]
+        info["crashed"] = bool(info["crashes"])
         return info
 
     def optimize_policy(self) -> dict[str, Any]:
@@ -536,13 +568,8 @@ class PILCO:
 
         cfg = self.config
         t0 = time.perf_counter()
-        per_run = (
-            cfg.policy_iterations
-            if cfg.optimizer == "adam"
-            else (cfg.policy_max_evals or int(cfg.policy_iterations * 1.25))
-        )
         pbar = tqdm(
-            total=per_run * (cfg.restarts + 1),
+            total=self._budget() * (cfg.restarts + 1),
             desc=f"policy (iteration {self.iteration + 1})",
             leave=False,
             disable=not cfg.progress,
@@ -566,7 +593,7 @@ class PILCO:
         _restore(params, best_params)
         pbar.close()
         crashed = [i for i, r in enumerate(runs) if r["crashed"]]
-        message = "; ".join(f"run {i}: {runs[i]['message']}" for i in crashed)
+        message = "; ".join(f"run {i}: {' | '.join(runs[i]['crashes'])}" for i in crashed)
         if crashed:
             logger.warning(
                 "iteration %d: policy optimisation crashed (%s); kept the last good policy "
@@ -580,6 +607,7 @@ class PILCO:
             "objective_after": best_value,
             "evaluations": sum(r["evals"] for r in runs),
             "crashed": bool(crashed),
+            "crashes": sum(len(r["crashes"]) for r in runs),
             "message": message,
             "seconds": time.perf_counter() - t0,
         }
@@ -625,6 +653,7 @@ class PILCO:
             "objective_after": opt["objective_after"],
             "evaluations": opt["evaluations"],
             "crashed": opt["crashed"],
+            "crashes": opt["crashes"],
             "message": opt["message"] or pred["message"],
             "fit_seconds": fit_seconds,
             "optimize_seconds": opt["seconds"],
@@ -681,7 +710,7 @@ class PILCO:
         recording: str | os.PathLike | Any | None = None,
         resume: bool = False,
         state_names: Sequence[str] | None = None,
-        callback: Callable[[PILCO, dict[str, Any]], None] | None = None,
+        callback: Callable[[PILCO, dict[str, Any]], bool | None] | None = None,
     ) -> list[dict[str, Any]]:
         """Run the loop until ``iterations`` iterations are done in total.
 
@@ -859,7 +888,7 @@ class PILCO:
             self.model = None
         if state["optimizer"] is not None:
             params = _policy_params(self.policy)
-            self.optimizer = self._make_optimizer(params)
+            self.optimizer = self._make_optimizer(params, max_evals=self._budget())
             try:
                 self.optimizer.load_state_dict(state["optimizer"])
             except (ValueError, KeyError) as err:  # another optimizer type

@@ -110,6 +110,8 @@ class BipedModelConfig:
             NLL gap to the full model (and every larger ``d``'s) is at most this
             fraction of the largest gap.
         write_figures: write the PNGs.
+        retime: with ``resume``, measure the step times of the resumed ``d`` again
+            (e.g. on a quieter machine).
         threads: torch's intra-op threads during the run (0: leave as is). One thread
             is much faster for the small matrices of the smoke test and on a machine
             whose cores are busy (no oversubscription); the setting is restored after.
@@ -136,6 +138,7 @@ class BipedModelConfig:
     timing_state_std: float = 0.1
     flat_tolerance: float = 0.1
     write_figures: bool = True
+    retime: bool = False
     threads: int = 0
 
     def effective(self) -> BipedModelConfig:
@@ -534,8 +537,10 @@ def _plot_fig9(out: str, ds, rel, times_s, union, flat) -> str:
         ax2.set_ylabel("moment matching + policy gradient, one step (s)", color="tab:green")
         ax2.tick_params(axis="y", colors="tab:green")
         ax2.set_ylim(bottom=0)
+        prev = None
         for d, t, u in zip(ds, times_s, union, strict=True):
-            if t is not None:
+            if t is not None and u != prev:  # label where |U| changes
+                prev = u
                 ax2.annotate(
                     f"{u}",
                     (d, t),
@@ -758,27 +763,36 @@ def _run(cfg: BipedModelConfig) -> BipedModelResult:
         sis_last = res
         union = res.selected_state_union()
         key = str(d)
-        if key in done:
+        retime = key in done and cfg.retime and cfg.timing
+        if key in done and not retime:
             row = done[key]
             say("d = %d: resumed", d)
         else:
-            if d == D:
-                model_d, m = full_model, dict(full)
+            if retime:
+                # a step's time depends on the sizes only: time the resumed d with the
+                # model at its initial hyper-parameters
+                row = dict(done[key])
+                model_d = GPDynamicsModel(X, dY, features=None if d == D else res.features())
+                row["timing_model"] = "initial hyper-parameters (retime)"
             else:
-                model_d, m = fit_and_score(res.features())
-            row = {
-                "d": d,
-                "nll": m["nll"],
-                "relative_nll": full["nll"] - m["nll"],
-                "coverage": m["coverage"],
-                "rmse": m["rmse"],
-                "fit_seconds": m["fit_seconds"],
-                "union": len(union),
-                "union_names": [names[j] for j in union],
-                "features": [[in_names[j] for j in r] for r in res.indices.tolist()],
-                "step_seconds": None,
-                "forward_seconds": None,
-            }
+                if d == D:
+                    model_d, m = full_model, dict(full)
+                else:
+                    model_d, m = fit_and_score(res.features())
+                row = {
+                    "d": d,
+                    "nll": m["nll"],
+                    "relative_nll": full["nll"] - m["nll"],
+                    "coverage": m["coverage"],
+                    "rmse": m["rmse"],
+                    "fit_seconds": m["fit_seconds"],
+                    "union": len(union),
+                    "union_names": [names[j] for j in union],
+                    "features": [[in_names[j] for j in r] for r in res.indices.tolist()],
+                    "step_seconds": None,
+                    "forward_seconds": None,
+                    "timing_model": "fitted",
+                }
             if cfg.timing:
                 size = len(union)
                 if size not in timing_cache:

@@ -159,7 +159,7 @@ class GPDynamicsModel(nn.Module):
         self.register_buffer("train_inputs", train_inputs)
         self.register_buffer("train_targets", train_targets)
         likelihood = gpytorch.likelihoods.GaussianLikelihood(
-            batch_shape=torch.Size([E]), noise_constraint=gpytorch.constraints.GreaterThan(1e-12)
+            batch_shape=torch.Size([E]), noise_constraint=gpytorch.constraints.Positive()
         )
         self.gp = BatchExactGP(
             self._masked(train_inputs), train_targets.mT.contiguous(), likelihood

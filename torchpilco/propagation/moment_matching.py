@@ -85,21 +85,23 @@ def _chunk_size(n: int, num_pairs: int) -> int:
 def _pair_factors(
     m: Tensor, S: Tensor, X: Tensor, iL: Tensor, alpha2: Tensor, a: Tensor, b: Tensor
 ) -> dict[str, Tensor]:
-    """The factors of ``Q_ab`` for a chunk of target pairs (math.md Sec. 2).
+    """``log Q_ab`` of a chunk of target pairs as one batched product (math.md Sec. 2).
 
-    ``Q_ab,ij = ea_i eb_j exp(M'_ij)``, where ``M'_ij = A_i T B_j^T - a_i/2 - b_j/2 <= 0``
-    (Cauchy-Schwarz, ``T`` is PSD), with ``A = nu Lambda_a^-1``, ``B = nu Lambda_b^-1``,
-    ``a_i = A_i T A_i^T``, ``b_j = B_j T B_j^T``, so that ``exp(M')`` never overflows and
-    the only `K x n x n` work is one product, one ``exp`` and products with vectors.
-    No `n x n x D` tensor is built.
+    ``log Q_ab,ij = const + r_a,i + r_b,j + A_i T B_j^T`` with ``A = nu Lambda_a^-1``,
+    ``B = nu Lambda_b^-1``, ``r_a,i = -1/2 nu_i^T Lambda_a^-1 nu_i + 1/2 A_i T A_i^T`` (and
+    likewise ``r_b``), ``const = log alpha_a^2 alpha_b^2 - 1/2 log|R_ab|``. It is returned
+    as ``Aaug Baug^T`` with ``Aaug = [A T, r_a + const, 1]`` and ``Baug = [B, 1, r_b]``,
+    so that one product gives the whole exponent: no `n x n x D` tensor, no extra
+    `n x n` passes. The exponent is at most ``const`` (``T <= (Lambda_a^-1 +
+    Lambda_b^-1)^-1``), so ``exp`` never overflows, whatever the input's spread.
 
     Args:
         m: `D`, S: `D x D`, X: `n x D`, iL: `E x D`, alpha2: `E`.
         a, b: `K` target indices of the chunk's pairs.
 
     Returns:
-        A dict with ``Aaug``, ``Baug`` (`K x n x (D+2)`, ``M' = Aaug Baug^T``), ``log_ea``,
-        ``log_eb`` (`K x n`) and the intermediates that the backward pass reuses.
+        A dict with ``Aaug``, ``Baug`` (`K x n x (D+2)`) and the intermediates that the
+        backward pass reuses.
     """
     D = m.shape[-1]
     eye = torch.eye(D, dtype=m.dtype, device=m.device)
@@ -114,40 +116,25 @@ def _pair_factors(
     sS = s.unsqueeze(-1) * S  # K x D x D, s S
     T = S - sS.mT @ Ci @ sS
     logdet = 2 * LC.diagonal(dim1=-2, dim2=-1).log().sum(-1)
-    # 2. z_ij = A_i + B_j; 1/2 z^T T z = a_i/2 + b_j/2 + A_i T B_j^T
+    # 2. z_ij = A_i + B_j; 1/2 z^T T z = 1/2 A_i T A_i^T + 1/2 B_j T B_j^T + A_i T B_j^T
     A = nu.unsqueeze(0) * iLa.unsqueeze(1)  # K x n x D
     Bm = nu.unsqueeze(0) * iLb.unsqueeze(1)
     AT = A @ T
-    qa = (AT * A).sum(-1)  # K x n, a_i
-    qb = ((Bm @ T) * Bm).sum(-1)
-    # 3. log Q_ij = const + log ea_i + log eb_j + M'_ij, with
-    #    log ea_i = -1/2 nu_i^T Lambda_a^-1 nu_i + a_i (and likewise b)
     const = alpha2[a].log() + alpha2[b].log() - 0.5 * logdet
-    log_ea = const.unsqueeze(-1) - 0.5 * (nu.unsqueeze(0) * A).sum(-1) + qa
-    log_eb = -0.5 * (nu.unsqueeze(0) * Bm).sum(-1) + qb
-    ones = torch.ones_like(qa).unsqueeze(-1)
-    Aaug = torch.cat([AT, -0.5 * qa.unsqueeze(-1), ones], -1)
-    Baug = torch.cat([Bm, ones, -0.5 * qb.unsqueeze(-1)], -1)
+    ra = const.unsqueeze(-1) - 0.5 * (nu.unsqueeze(0) * A).sum(-1) + 0.5 * (AT * A).sum(-1)
+    rb = -0.5 * (nu.unsqueeze(0) * Bm).sum(-1) + 0.5 * ((Bm @ T) * Bm).sum(-1)
+    ones = torch.ones_like(ra).unsqueeze(-1)
+    Aaug = torch.cat([AT, ra.unsqueeze(-1), ones], -1)
+    Baug = torch.cat([Bm, ones, rb.unsqueeze(-1)], -1)
     return {
-        "Aaug": Aaug, "Baug": Baug, "log_ea": log_ea, "log_eb": log_eb,
+        "Aaug": Aaug, "Baug": Baug,
         "nu": nu, "lam": lam, "s": s, "Ci": Ci, "T": T, "iLa": iLa, "iLb": iLb,
     }  # fmt: skip
 
 
-def _exp_M(f: dict[str, Tensor]) -> Tensor:
-    """`K x n x n` ``exp(M')``, every entry in ``[0, 1]``."""
+def _q(f: dict[str, Tensor]) -> Tensor:
+    """`K x n x n` ``Q_ab`` of a chunk of pairs."""
     return torch.exp(f["Aaug"] @ f["Baug"].mT)
-
-
-def _weights(f: dict[str, Tensor]) -> tuple[Tensor, Tensor]:
-    """``ea``, ``eb`` (`K x n`); a far-away input could overflow them: then say so."""
-    big = 700.0
-    if f["log_ea"].detach().max() > big or f["log_eb"].detach().max() > big:
-        raise ValueError(
-            "moment matching: the input distribution lies more than ~35 length-scales from "
-            "the training data (exp overflow); check the input mean and the model's units"
-        )
-    return f["log_ea"].exp(), f["log_eb"].exp()
 
 
 def _pair_moments_plain(
@@ -162,18 +149,15 @@ def _pair_moments_plain(
     """``E2_ab = beta_a^T Q_ab beta_b`` (`E x E`) and ``tr(iK_a Q_aa)`` (`E`), plain autograd."""
     E = beta.shape[0]
     a, b = _pairs(E, m.device)
-    f = _pair_factors(m, S, X, iL, alpha2, a, b)
-    Em = _exp_M(f)
-    ea, eb = _weights(f)
-    e2 = ((beta[a] * ea).unsqueeze(-2) @ Em @ (beta[b] * eb).unsqueeze(-1)).squeeze((-2, -1))
+    Q = _q(_pair_factors(m, S, X, iL, alpha2, a, b))
+    e2 = (beta[a].unsqueeze(-2) @ Q @ beta[b].unsqueeze(-1)).squeeze((-2, -1))
     E2 = torch.zeros(E, E, dtype=m.dtype, device=m.device).index_put((a, b), e2)
     E2 = E2 + torch.triu(E2, 1).mT
     if iK is None:
         tr = torch.zeros(E, dtype=m.dtype, device=m.device)
     else:
         d = (a == b).nonzero().flatten()
-        H = Em[d] * iK[a[d]]
-        tr = (ea[d].unsqueeze(-2) @ H @ eb[d].unsqueeze(-1)).squeeze((-2, -1))
+        tr = (Q[d] * iK[a[d]]).sum((-2, -1))
     return E2, tr
 
 
@@ -183,7 +167,7 @@ class PairMoments(torch.autograd.Function):
     ``E2_ab = beta_a^T Q_ab beta_b`` and ``tr_a = tr(iK_a Q_aa)`` (math.md Sec. 2).
     Forward and backward both loop over chunks of target pairs ``a <= b``
     (``Q_ba = Q_ab^T``); nothing of size `n x n` is saved between them: the
-    backward pass recomputes ``exp(M')`` chunk by chunk.
+    backward pass recomputes ``Q`` chunk by chunk.
 
     Inputs: ``m`` `D`, ``S`` `D x D` (symmetrised inside), and the model tensors
     ``X`` `n x D`, ``beta`` `E x n`, ``iL`` `E x D`, ``alpha2`` `E`, ``iK`` `E x n x n`,
@@ -200,15 +184,12 @@ class PairMoments(torch.autograd.Function):
         tr = torch.zeros(E, dtype=m.dtype, device=m.device)
         for start in range(0, a_all.numel(), K):
             a, b = a_all[start : start + K], b_all[start : start + K]
-            f = _pair_factors(m, S, X, iL, alpha2, a, b)
-            Em = _exp_M(f)
-            ea, eb = _weights(f)
-            v = (Em @ (beta[b] * eb).unsqueeze(-1)).squeeze(-1)  # K x n
-            E2[a, b] = ((beta[a] * ea) * v).sum(-1)
+            Q = _q(_pair_factors(m, S, X, iL, alpha2, a, b))
+            v = (Q @ beta[b].unsqueeze(-1)).squeeze(-1)  # K x n
+            E2[a, b] = (beta[a] * v).sum(-1)
             d = (a == b).nonzero().flatten()
             if d.numel():
-                H = Em[d].mul_(iK[a[d]])
-                tr[a[d]] = (ea[d].unsqueeze(-2) @ H @ eb[d].unsqueeze(-1)).squeeze((-2, -1))
+                tr[a[d]] = (Q[d] * iK[a[d]]).sum((-2, -1))
         E2 = E2 + torch.triu(E2, 1).mT
         ctx.save_for_backward(m, S, X, beta, iL, alpha2, iK)
         return E2, tr
@@ -233,28 +214,24 @@ class PairMoments(torch.autograd.Function):
         for start in range(0, a_all.numel(), K):
             a, b = a_all[start : start + K], b_all[start : start + K]
             f = _pair_factors(m, S, X, iL, alpha2, a, b)
-            Em = _exp_M(f)
-            ea, eb = _weights(f)
+            Q = _q(f)
             nu, lam, s, Ci, T = f["nu"], f["lam"], f["s"], f["Ci"], f["T"]
             iLa, iLb = f["iLa"], f["iLb"]
-            # 1. P_ij = dL/dlog Q_ij = exp(M'_ij) (G_ab ba_i bb_j + delta_ab gtr_a ea_i eb_j iK_ij)
-            #    with ba = beta_a ea, bb = beta_b eb; we need its row and column sums r, c
-            #    and P nu, all from products of exp(M') with vectors
-            ba = G[a, b].unsqueeze(-1) * beta[a] * ea  # K x n
-            bb = beta[b] * eb
-            Y = Em @ torch.cat([bb.unsqueeze(-1), bb.unsqueeze(-1) * nu], -1)  # K x n x (1+D)
+            # 1. P_ij = dL/dlog Q_ij = Q_ij (G_ab beta_ai beta_bj + delta_ab gtr_a iK_a,ij);
+            #    its row and column sums r, c and P nu, from products of Q with vectors
+            ba = G[a, b].unsqueeze(-1) * beta[a]  # K x n
+            bb = beta[b]
+            Y = Q @ torch.cat([bb.unsqueeze(-1), bb.unsqueeze(-1) * nu], -1)  # K x n x (1+D)
             r = ba * Y[..., 0]
             Pnu = ba.unsqueeze(-1) * Y[..., 1:]
-            c = bb * (ba.unsqueeze(-2) @ Em).squeeze(-2)
+            c = bb * (ba.unsqueeze(-2) @ Q).squeeze(-2)
             d = (a == b).nonzero().flatten()
             if d.numel():
-                H = Em[d].mul_(iK[a[d]])
-                wa = gtr[a[d]].unsqueeze(-1) * ea[d]
-                wb = eb[d]
-                Y2 = H @ torch.cat([wb.unsqueeze(-1), wb.unsqueeze(-1) * nu], -1)
-                r[d] += wa * Y2[..., 0]
-                Pnu[d] += wa.unsqueeze(-1) * Y2[..., 1:]
-                c[d] += wb * (wa.unsqueeze(-2) @ H).squeeze(-2)
+                H = Q[d].mul_(iK[a[d]] * gtr[a[d]][:, None, None])
+                Hr = H.sum(-1)
+                r[d] += Hr
+                Pnu[d] += H @ nu
+                c[d] += H.sum(-2)
             psum = r.sum(-1)  # K
             # 2. zsum = sum_ij P_ij z_ij;  d log Q_ij / dm = z_ij - Lambda_ab T z_ij
             zsum = iLa * (r @ nu) + iLb * (c @ nu)  # K x D

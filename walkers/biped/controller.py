@@ -89,7 +89,9 @@ class HipOscillator:
         return 2.0 * math.pi * cycles
 
     def frequency(self, t: float) -> float:
-        """Oscillation frequency ``f(t)`` (Hz)."""
+        """Oscillation frequency ``f(t) = dphi/dt / (2 pi)`` (Hz); 0 before ``t_start``."""
+        if t < self.t_start:
+            return 0.0
         return self.f_start + (self.f_end - self.f_start) * self.ramp(t)[0]
 
     def _targets(self, t: float) -> tuple[float, float, float, float]:
@@ -98,7 +100,7 @@ class HipOscillator:
         doff = self.offset - self.stand_offset
         th0, dth0 = self.stand_offset + doff * r, doff * dr
         phi = self.phase(t)
-        w = 2.0 * math.pi * (self.f_start + (self.f_end - self.f_start) * r)
+        w = 2.0 * math.pi * self.frequency(t)
         sp, cp = math.sin(phi), math.cos(phi)
         a, da = self.amplitude * r, self.amplitude * dr
         return th0, dth0, a * sp, da * sp + a * w * cp

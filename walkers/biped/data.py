@@ -101,7 +101,7 @@ def simulate(
         if i == n:
             states[i] = env.observe()
             contacts[i] = env.contacts()
-            fell = env.fallen(states[i])
+            fell = fell or env.fallen(states[i])
             break
         states[i], contacts[i] = env.physics_step(u)
         if env.fallen(states[i]):
@@ -115,7 +115,7 @@ def simulate(
         "states": states[sl],
         "controls": controls[sl],
         "contacts": contacts[sl],
-        "flight": ~contacts[sl].any(axis=1),
+        "flight": np.asarray(~contacts[sl].any(axis=1)),
         "fell": np.array(fell),
         "dt": np.array(dt),
     }
@@ -220,7 +220,7 @@ def generate_dataset(
     data["seed"] = np.array(seed)
     data["torque_noise"] = np.array(torque_noise)
     if path is not None:
-        np.savez_compressed(path, **data)
+        np.savez_compressed(path, **data)  # type: ignore[arg-type]  # (numpy stubs)
     return data
 
 

@@ -31,6 +31,7 @@ import gymnasium
 import mujoco
 import numpy as np
 from gymnasium import spaces
+from numpy.typing import ArrayLike
 
 __all__ = [
     "OBSERVATION_NAMES",
@@ -65,18 +66,22 @@ class BipedParams:
     """Physical and simulation parameters of the biped (defaults: the tuned model).
 
     Spring ``k`` values are tendon stiffnesses in N/m; ``l0`` values are rest lengths in m
-    (a spring is slack below its rest length and pulls with ``k (l - l0)`` above it). The
-    tendon lengths in the straight, vertical zero pose are rf 0.3862, ham 0.3862, vas 0.1600,
-    gas 0.2800, sol 0.1001, ta 0.1101 m; pulley radii are 0.03 m at the hip and 0.025 m at
-    the knee, so e.g. the knee extensor ``vas`` becomes taut at a knee flexion of
-    ``(vas_l0 - 0.16) / 0.025`` rad.
+    (a spring is slack below its rest length and pulls with ``k (l - l0)`` above it). In the
+    straight, vertical zero pose the tendons are rf 0.3801, ham 0.3801, vas 0.1600, gas
+    0.2800, sol 0.1001 and ta 0.1101 m long, and their moment arms are about 30 mm at the hip
+    (pulley), 25-27 mm at the knee (pulley) and 30 mm at the ankle. With the defaults, vas
+    becomes taut at 0.28 rad of knee flexion, sol above 0.25 rad of plantarflexion, ta
+    beyond 0.32 rad of plantarflexion, rf at 0.40 rad of hip extension (straight knee), ham
+    at 0.71 rad of hip flexion (straight knee), and gas is taut in the zero pose (slack
+    beyond 0.14 rad of knee flexion). The defaults are the tuned model of
+    ``docs/walkers/biped.md``.
 
     Attributes:
         timestep: physics step (s); 1/3240 s gives 54 steps per 60 Hz control step.
         max_hip_torque: hip motor limit (N m); actions in [-1, 1] are scaled by it.
         rf_k, rf_l0: hip-knee front (rectus femoris analogue).
         ham_k, ham_l0: hip-knee back (hamstrings analogue).
-        vas_k, vas_l0: knee front (vasti analogue), the main stance knee spring.
+        vas_k, vas_l0: knee front (vasti analogue), the knee extensor.
         gas_k, gas_l0: knee-ankle back (gastrocnemius analogue).
         sol_k, sol_l0: ankle back (soleus analogue).
         ta_k, ta_l0: ankle front (tibialis anterior analogue).
@@ -181,7 +186,11 @@ def load_model(params: BipedParams | None = None) -> mujoco.MjModel:
             m.tendon_stiffness[i] = getattr(p, f"{t}_k")
             m.tendon_lengthspring[i] = (0.0, getattr(p, f"{t}_l0"))
         # 2. Joint damping of the passive joints (and of the hip, usually 0).
-        for j, name in (("knee", "knee_damping"), ("ankle", "ankle_damping"), ("hip", "hip_damping")):
+        for j, name in (
+            ("knee", "knee_damping"),
+            ("ankle", "ankle_damping"),
+            ("hip", "hip_damping"),
+        ):
             m.dof_damping[m.joint(f"{s}_{j}").dofadr[0]] = getattr(p, name)
         m.jnt_range[m.joint(f"{s}_knee").id, 0] = p.knee_min
         m.geom_friction[m.geom(f"{s}_heel").id, 0] = p.friction
@@ -277,7 +286,8 @@ class BipedEnv(gymnasium.Env):
             angles of the standing state at reset (default 0).
         render_mode: ``None`` or ``"rgb_array"`` (MuJoCo offscreen rendering; headless needs
             ``MUJOCO_GL=egl`` or ``osmesa``).
-        width, height: size of rendered frames in pixels.
+        width: width of rendered frames (pixels).
+        height: height of rendered frames (pixels).
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 60}
@@ -329,11 +339,13 @@ class BipedEnv(gymnasium.Env):
         m = self.model
         points = ("body",) + tuple(f"{s}_{p}" for s in SIDES for p in POINT_NAMES)
         pos = [m.sensor(f"{n}_pos").adr[0] for n in points]
-        self._sd_obs = np.array([m.sensor("body_vel").adr[0]] + [a + c for a in pos for c in (0, 2)])
+        self._sd_obs = np.array(
+            [m.sensor("body_vel").adr[0]] + [a + c for a in pos for c in (0, 2)]
+        )
         # the contact sensors are contiguous: slices are cheaper than index arrays
         foot = [int(m.sensor(f"{g}_contact").adr[0]) for g in FOOT_GEOMS]
         fall = [int(m.sensor(f"{g}_contact").adr[0]) for g in _FALL_GEOMS]
-        if foot != list(range(foot[0], foot[0] + 4)) or fall != list(range(foot[0] + 4, foot[0] + 9)):
+        if foot + fall != list(range(foot[0], foot[0] + 9)):
             raise RuntimeError("jena_walker.xml: contact sensors must be contiguous, feet first")
         self._sd_contacts = slice(foot[0], foot[0] + 4)
         self._sd_fall = slice(foot[0] + 4, foot[0] + 9)
@@ -351,6 +363,7 @@ class BipedEnv(gymnasium.Env):
         high = np.full(23, 1.0e6)
         low[0], high[0] = -100.0, 100.0
         low[2::2], high[2::2] = -10.0, 10.0
+        self._obs_low, self._obs_high = low, high
         self.observation_space = spaces.Box(low, high, dtype=np.float64)
         self.action_space = spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float64)
         self._contacts = np.zeros(4, dtype=bool)
@@ -368,7 +381,7 @@ class BipedEnv(gymnasium.Env):
         """Hip angles and velocities relative to the trunk, each of size `2` (left, right)."""
         return self.data.qpos[self._hip_q].copy(), self.data.qvel[self._hip_v].copy()
 
-    def physics_step(self, torque: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def physics_step(self, torque: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
         """Advance one physics step with the hip torques ``torque`` (N m, clipped).
 
         MuJoCo evaluates sensors and collisions before it integrates, so this returns the
@@ -384,17 +397,19 @@ class BipedEnv(gymnasium.Env):
         """
         d = self.data
         lim = self.params.max_hip_torque
-        d.ctrl[0] = min(max(float(torque[0]), -lim), lim)
-        d.ctrl[1] = min(max(float(torque[1]), -lim), lim)
+        tau = np.asarray(torque, dtype=np.float64)
+        d.ctrl[0] = min(max(float(tau[0]), -lim), lim)
+        d.ctrl[1] = min(max(float(tau[1]), -lim), lim)
         mujoco.mj_step(self.model, d)
         return self._read_sensors()
 
     def _read_sensors(self) -> tuple[np.ndarray, np.ndarray]:
         sd = self._sensordata
-        self._contacts = sd[self._sd_contacts] > 0
-        if not self._fell and sd[self._sd_fall].any():
+        c = sd[self._sd_contacts] > 0  # a new array each call: safe to hand out
+        self._contacts = c
+        if not self._fell and sd[self._sd_fall].max() > 0:
             self._fell = True
-        return sd[self._sd_obs], self._contacts.copy()
+        return sd[self._sd_obs], c
 
     def observe(self) -> np.ndarray:
         """The 23-D observation of the current state (``OBSERVATION_NAMES``), float64.
@@ -503,7 +518,7 @@ class BipedEnv(gymnasium.Env):
         truncated = bool(
             self.max_duration is not None and self.data.time >= self.max_duration - 1e-12
         )
-        obs = np.nan_to_num(np.clip(obs, self.observation_space.low, self.observation_space.high))
+        obs = np.nan_to_num(np.clip(obs, self._obs_low, self._obs_high))
         if not np.isfinite(reward):
             reward = 0.0
         info = self._info(obs, flight_fraction=n_flight / self.frame_skip)

@@ -17,7 +17,14 @@
       sol ankle back     (mono-articular, soleus) to the heel lever
       ta  ankle front    (mono-articular, tibialis anterior) to the mid-foot
   - Joint signs: hip > 0 swings the thigh forward (flexion), knee > 0 bends it (flexion,
-    the shank rotates backward), ankle > 0 lifts the toes (dorsiflexion).
+    the shank rotates backward), ankle > 0 lifts the toes (dorsiflexion). The knee has an
+    extension stop at 0.08 rad of flexion.
+  - Feet: a heel and a ball contact sphere (r = 0.01 m) per foot; contacts are listed from
+    0.5 mm above the floor (margin = gap = 0.5 mm, so forces act only on touching), which
+    keeps the contact flags free of flicker. Sensors give the 23-D observation and contacts.
+  - Segments: trunk 2.0 kg (0.1 x 0.16 x 0.2 m box above the hips), thigh 0.2 m / 0.25 kg,
+    shank 0.2 m / 0.15 kg, foot 0.05 kg (heel 0.03 m behind, ball 0.08 m ahead of the ankle,
+    both 0.03 m below it); 2.9 kg in all; standing, the hips are 0.45 m high and the heels 2 cm up.
   - Stiffnesses, rest lengths, damping, trunk spring, friction and the torque limit are
     overwritten from walkers.biped.BipedParams when the environment loads the model; the
     values written here equal the BipedParams defaults (tests check this).
