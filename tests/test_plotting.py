@@ -25,3 +25,12 @@ def test_fig3_numbers_and_figure(tmp_path):
     assert (tmp_path / "fig3.png").stat().st_size > 10_000
     assert len(fig.axes) == 3
     assert "linearization" in result.table()
+
+
+def test_fig3_command_line(tmp_path, capsys):
+    from torchpilco.cli import main
+
+    assert main(["fig3", "--out", str(tmp_path), "--set", "smoke=true"]) == 0
+    assert (tmp_path / "fig3_uncertainty_propagation.png").exists()
+    assert (tmp_path / "fig3_numbers.json").exists()
+    assert "moment matching" in capsys.readouterr().out

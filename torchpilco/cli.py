@@ -74,6 +74,11 @@ register(
     "torchpilco.experiments.pendulum:PendulumConfig",
     "torchpilco.experiments.pendulum:run",
 )
+register(
+    "fig3",
+    "torchpilco.experiments.fig3:Fig3Config",
+    "torchpilco.experiments.fig3:run",
+)
 
 
 def _resolve(cfg: Any) -> type:
