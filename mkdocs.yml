@@ -44,6 +44,10 @@ nav:
       - glob:walkers/compass_gait.md
       - glob:walkers/biped.md
       - glob:walkers/*.md
+  # the experiment pages that exist (docs/hooks.py)
+  - Experiments:
+      - glob:compass_gait_experiment.md
+      - glob:biped_model.md
   - API reference:
       - api/index.md
       - api/distributions.md

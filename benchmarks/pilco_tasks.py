@@ -7,7 +7,10 @@ Targets (issue "Policy search ... proven on swing-up tasks"):
 * ``Pendulum-v1``: mean return above -200 over 10 standard test episodes after at
   most 10 s of interaction data;
 
-each for moment matching and for particles. Every run stops at its first success
+each for moment matching and for particles. For ``Pendulum-v1`` moment matching
+plans from a narrow Gaussian at the bottom (the hardest start), particles from
+particles of the environment's own uniform reset distribution (``x0 = "auto"``);
+the trials start from Gymnasium's resets in both. Every run stops at its first success
 or when the data budget is spent. Runs resume from their checkpoints, so an
 interrupted benchmark continues where it stopped when started again with the same
 arguments (finished runs are read back from their ``summary.json``).

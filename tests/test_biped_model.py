@@ -120,13 +120,11 @@ def test_restricted_step_equals_the_full_input_step():
     assert time_step(model, policy, prop, x)[0] > 0
 
 
-def test_timing_gaussian_caps_the_variance_below_the_length_scales():
-    model, _, X = _sis_model()
-    x = timing_gaussian(model, X[0, :4], X[:, :4].std(0), relative_std=10.0)
-    iL = model.cache.inv_lengthscale_sq[:, :4]
-    assert ((x.var * iL) <= 0.5 + 1e-12).all()
-    small = timing_gaussian(model, X[0, :4], X[:, :4].std(0), relative_std=0.01)
-    torch.testing.assert_close(small.var, (0.01 * X[:, :4].std(0)) ** 2)
+def test_timing_gaussian():
+    _, _, X = _sis_model()
+    x = timing_gaussian(X[0, :4], X[:, :4].std(0), relative_std=0.1)
+    torch.testing.assert_close(x.var, (0.1 * X[:, :4].std(0)) ** 2)
+    torch.testing.assert_close(x.mean, X[0, :4])
 
 
 def _walkers_biped():

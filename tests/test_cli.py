@@ -186,3 +186,22 @@ def test_pendulum_wrapper_observes_the_state():
     assert abs(obs[0]) <= math.pi and abs(obs[1]) <= 1.0
     with pytest.raises(ValueError, match="start"):
         make_env(start="sideways")
+
+
+def test_pendulum_planning_distributions():
+    import math
+
+    import torchpilco as tp
+    from torchpilco.experiments.pendulum import PendulumConfig, make_learner
+
+    mm = make_learner(PendulumConfig(progress=False))  # x0 = "auto": a Gaussian at the bottom
+    assert not isinstance(mm.initial_state, tp.Particles)
+    assert mm.initial_state.mean.tolist() == [math.pi, 0.0]
+    pt = make_learner(PendulumConfig(progress=False, propagator="particles", num_particles=64))
+    assert isinstance(pt.initial_state, tp.Particles)  # the reset distribution's particles
+    s = pt.initial_state.samples
+    assert s.shape == (64, 2) and s[:, 0].abs().max() <= math.pi and s[:, 1].abs().max() <= 1
+    with pytest.raises(ValueError, match="needs propagator='particles'"):
+        make_learner(PendulumConfig(progress=False, x0="uniform"))
+    with pytest.raises(ValueError, match="x0 must be"):
+        make_learner(PendulumConfig(progress=False, x0="top"))

@@ -253,16 +253,12 @@ def test_sis_model_gradients_through_moment_matching(sis_model):
     assert m.grad.abs().sum() > 0
 
 
-@pytest.mark.xfail(
-    raises=ValueError,
-    strict=False,
-    reason=(
-        "MomentMatching's factored pair terms ea_i eb_j exp(M'_ij) overflow when one target "
-        "sees an input the other does not and the input variance exceeds l^2 there (SIS models); "
-        "the exact Q_ij is bounded. Reported to the lead."
-    ),
-)
 def test_sis_model_with_broad_input_matches_monte_carlo():
+    """A broad input on a feature one target sees and the other does not (S / l^2 = 400).
+
+    A regression test: pair terms factored as ``ea_i eb_j exp(M'_ij)`` overflowed here
+    although ``Q_ij`` is bounded (fixed in the core by computing the whole exponent at once).
+    """
     g = torch.Generator().manual_seed(5)
     n = 30
     X = torch.cat([6 * torch.rand(n, 1, generator=g) - 3, torch.randn(n, 1, generator=g)], -1)

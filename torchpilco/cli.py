@@ -79,6 +79,11 @@ register(
     "torchpilco.experiments.fig3:Fig3Config",
     "torchpilco.experiments.fig3:run",
 )
+register(
+    "biped-model",
+    "torchpilco.experiments.biped_model:BipedModelConfig",
+    "torchpilco.experiments.biped_model:run",
+)
 
 
 def _resolve(cfg: Any) -> type:

@@ -227,7 +227,9 @@ class PILCO:
         propagator: a :class:`~torchpilco.Propagator` (moment matching, particles,
             linearisation).
         horizon: ``T``, steps per trial and of the predictions.
-        initial_state: ``p(x_0)``, a Gaussian over the state (mean `D`).
+        initial_state: ``p(x_0)``, a Gaussian over the state (mean `D`); for the particle
+            propagator it may be :class:`~torchpilco.Particles` (its samples start
+            every rollout).
         config: a :class:`PILCOConfig`.
         augment: optional state augmentation ``z = [x; phi(x)]`` (protocol
             :class:`~torchpilco.propagation.Augmentation`).
@@ -295,7 +297,11 @@ class PILCO:
         self.cost = cost.to(self.dtype)
         self.propagator = propagator
         self.horizon = horizon
-        self.initial_state = initial_state.to(self.dtype)
+        self.initial_state = (
+            Particles(initial_state.samples.to(self.dtype))
+            if isinstance(initial_state, Particles)
+            else initial_state.to(self.dtype)
+        )
         self.augment = augment
         self.aug_dim = self._aug_dim()
         self.policy_dims = None if policy_dims is None else [int(i) for i in policy_dims]
@@ -882,6 +888,15 @@ class PILCO:
             self.model = GPDynamicsModel(
                 m["train_inputs"], m["train_targets"], features=m["feature_mask"]
             )
+            # the fit's noise floor is a GreaterThan constraint (a fresh model has a
+            # plain Positive one, whose transform ignores a loaded lower bound)
+            floor = m.get("gp.likelihood.noise_covar.raw_noise_constraint.lower_bound")
+            if floor is not None and float(floor) > 0:
+                import gpytorch
+
+                self.model.gp.likelihood.noise_covar.register_constraint(
+                    "raw_noise", gpytorch.constraints.GreaterThan(float(floor))
+                )
             self.model.load_state_dict(m)
             self.model.gp.eval()
         else:

@@ -125,15 +125,14 @@ cells = [
     ),
     nbf.v4.new_markdown_cell(
         "## Moment matching through the reduced model\n\n"
-        "The reduced model plugs into the propagators unchanged. `timing_gaussian` builds a "
-        "state Gaussian whose variances stay below the model's squared length-scales (see the "
-        "docs page for why that matters for SIS models at the moment)."
+        "The reduced model plugs into the propagators unchanged: a step from a Gaussian "
+        "state (std a tenth of the data's per dimension), and policy gradients through it."
     ),
     nbf.v4.new_code_cell(
         "policy = tp.RBFPolicy(23, 2, 10, max_action=10.0)\n"
         "sd = X[:, :23].std(0)\n"
         "policy.init_from_states(X[:, :23], lengthscales=sd)\n"
-        "x0 = timing_gaussian(reduced, X_all[test[len(test) // 2], :23], sd, 0.1)\n"
+        "x0 = timing_gaussian(X_all[test[len(test) // 2], :23], sd, 0.1)\n"
         "x1 = tp.MomentMatching().step(reduced, policy, x0)\n"
         "print('predicted speed 1/60 s later:', round(x1.mean[0].item(), 3), '+-',\n"
         "      round(x1.cov[0, 0].sqrt().item(), 3))\n"

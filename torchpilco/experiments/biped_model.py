@@ -352,19 +352,12 @@ def _restricted_step(model_u, state_cols: list[int], policy, prop, x):
     return Gaussian(x.mean + delta.mean, 0.5 * (cov + cov.mT), validate=False)
 
 
-def timing_gaussian(model, mean: Tensor, state_std: Tensor, relative_std: float):
-    """The state Gaussian a step is timed at: ``N(mean, diag(v))``.
+def timing_gaussian(mean: Tensor, state_std: Tensor, relative_std: float):
+    """The state Gaussian a step is timed at: ``N(mean, diag((relative_std * state_std)^2))``.
 
-    ``v_j = min((relative_std * state_std_j)^2, 1/2 min_a l_aj^2)`` over the targets
-    ``a`` that see state input ``j``. The cap keeps ``S Lambda_a^-1 <= 1/2``: the pair
-    terms of ``MomentMatching`` are computed as ``ea_i eb_j exp(M'_ij)``, and for an
-    SIS model (a target pair where one sees an input the other does not) a variance
-    above ``l^2`` makes ``ea`` overflow for training points far from the mean, which
-    ``MomentMatching`` refuses (see docs/biped_model.md). A step's time does not depend
-    on the values, only on the sizes.
+    A step's time depends only on the sizes of the computation, not on these values.
 
     Args:
-        model: the GP (its first `D` inputs are the state).
         mean: `D` state mean.
         state_std: `D` scale of each state dimension.
         relative_std: the state std as a fraction of ``state_std``.
@@ -374,11 +367,7 @@ def timing_gaussian(model, mean: Tensor, state_std: Tensor, relative_std: float)
     """
     from torchpilco.distributions import Gaussian
 
-    D = mean.shape[0]
-    iL = model.cache.inv_lengthscale_sq[:, :D]
-    cap = 0.5 / iL.amax(0).clamp_min(1e-300)
-    var = torch.minimum((relative_std * state_std) ** 2, cap)
-    return Gaussian(mean, torch.diag(var))
+    return Gaussian(mean, torch.diag((relative_std * state_std) ** 2))
 
 
 def time_step(model, policy, prop, x, state_cols: list[int] | None = None, repeats: int = 1):
@@ -796,7 +785,7 @@ def _run(cfg: BipedModelConfig) -> BipedModelResult:
             if cfg.timing:
                 size = len(union)
                 if size not in timing_cache:
-                    x_gauss = timing_gaussian(model_d, x_mid, state_std, cfg.timing_state_std)
+                    x_gauss = timing_gaussian(x_mid, state_std, cfg.timing_state_std)
                     if size == D:
                         timing_cache[size] = time_step(
                             model_d, policy, prop, x_gauss, None, cfg.timing_repeats

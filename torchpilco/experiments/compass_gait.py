@@ -154,6 +154,11 @@ class CompassGaitConfig:
             coordinate systems agree).
         initial_var: ``Sigma_0 = initial_var * I``.
         num_basis: RBF bases of the policy.
+        policy: ``"rbf"`` (:class:`~torchpilco.policies.RBFPolicy`, the paper's network)
+            or ``"mirror_rbf"`` (:class:`MirrorRBFPolicy`, the same controller for either
+            stance leg; left/right coordinates).
+        mirror_data: the GP also learns from every transition with the legs swapped
+            (left/right coordinates; the walker's symmetry).
         height_width: ``a_h`` (rad) of the height term.
         velocity_window: ``a_v`` (rad), the leg-angle window of the velocity term.
         velocity_width: ``b`` (m/s) of the velocity term.
@@ -199,6 +204,8 @@ class CompassGaitConfig:
     initial_mean: tuple[float, ...] = INITIAL_MEAN
     initial_var: float = 1e-4
     num_basis: int = 50
+    policy: str = "rbf"
+    mirror_data: bool = False
     height_width: float = 0.35
     velocity_window: float = 0.6
     velocity_width: float = 0.5
@@ -235,6 +242,13 @@ class CompassGaitConfig:
             )
         if self.cost not in _COSTS:
             raise ValueError(f"cost must be one of {_COSTS}, got {self.cost!r}")
+        if self.policy not in ("rbf", "mirror_rbf"):
+            raise ValueError(f"policy must be 'rbf' or 'mirror_rbf', got {self.policy!r}")
+        if self.coordinates != "left_right" and (self.policy == "mirror_rbf" or self.mirror_data):
+            raise ValueError(
+                "policy='mirror_rbf' and mirror_data need coordinates='left_right' (the stance/"
+                "swing state is already the same for either leg)"
+            )
         if self.backend not in ("local", "ray"):
             raise ValueError(f"backend must be 'local' or 'ray', got {self.backend!r}")
         if len(self.initial_mean) != 4:
@@ -432,6 +446,8 @@ def __getattr__(name: str):
         if _STABLE is None:
             _STABLE = _stable_class()
         return _STABLE
+    if name == "MirrorRBFPolicy":
+        return _mirror_policy_cls()
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
@@ -509,12 +525,123 @@ def make_cost(config: CompassGaitConfig, leg_length: float = 1.0):
     return (1.0 / (1.0 + w)) * c_h + (w / (1.0 + w)) * c_v
 
 
+#: the leg swap ``P`` of a left/right state ``[q_l, q_r, dq_l, dq_r]``
+MIRROR = (1, 0, 3, 2)
+
+
+def _mirror_policy_class():
+    from torch import nn
+
+    from torchpilco.policies import Policy, saturate, saturate_points
+    from torchpilco.propagation.moment_matching import se_moments
+
+    class MirrorRBFPolicy(Policy):
+        """An RBF policy that is the same controller for either stance leg.
+
+        The walker is mirror symmetric: swapping the legs, ``x -> P x``, and the sign of
+        the hip torque gives the same dynamics. This network has ``M`` learned bases
+        ``(c_i, w_i)`` and their mirror images ``(P c_i, -w_i)``:
+
+            u' = sum_i w_i [phi(x; c_i) - phi(x; P c_i)],   u = u_max (9 sin u' + sin 3u') / 8
+
+        with shared axis-aligned widths tied across the legs (one for the two angles, one
+        for the two rates), so ``pi(P x) = -pi(x)`` exactly: what it learns while one leg
+        is in stance applies when the other one is. It is an RBF network of ``2 M`` bases
+        with tied parameters, so its moments under a Gaussian state are the exact ones of
+        :class:`~torchpilco.policies.RBFPolicy` (math.md Sec. 2). Parameters:
+        ``M * 4 + M + 2`` (252 for ``M = 50``), drawn from a standard normal.
+
+        Args:
+            num_basis: ``M``.
+            max_action: the torque bound (N m).
+            generator: random-number generator of the initialisation.
+        """
+
+        def __init__(
+            self, num_basis: int, max_action: float = 20.0, generator: torch.Generator | None = None
+        ) -> None:
+            if isinstance(num_basis, bool) or not isinstance(num_basis, int) or num_basis < 1:
+                raise ValueError(f"num_basis must be a positive int, got {num_basis!r}")
+            super().__init__(4, 1)
+            self.num_basis = num_basis
+            self.max_action = float(max_action)
+            self.centres = nn.Parameter(torch.empty(num_basis, 4))
+            self.log_lengthscales = nn.Parameter(torch.empty(2))
+            self.weights = nn.Parameter(torch.empty(num_basis, 1))
+            with torch.no_grad():
+                for p in (self.centres, self.log_lengthscales, self.weights):
+                    p.normal_(generator=generator)
+
+        def _full(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+            """All ``2 M`` centres `2M x 4`, weights `2M x 1` and inverse squared widths `4`."""
+            c = torch.cat([self.centres, self.centres[:, list(MIRROR)]], 0)
+            w = torch.cat([self.weights, -self.weights], 0)
+            ll = self.log_lengthscales
+            inv_l2 = torch.exp(-2.0 * torch.stack([ll[0], ll[0], ll[1], ll[1]]))
+            return c, w, inv_l2
+
+        def forward(self, x: torch.Tensor) -> torch.Tensor:
+            """Torques `... x 1` for states `... x 4`."""
+            if not isinstance(x, torch.Tensor) or x.shape[-1] != 4:
+                raise ValueError("MirrorRBFPolicy expects `... x 4` states")
+            c, w, inv_l2 = self._full()
+            d2 = (((x.unsqueeze(-2) - c) ** 2) * inv_l2).sum(-1)
+            return saturate_points(torch.exp(-0.5 * d2) @ w, self.max_action)
+
+        def predict(self, x):
+            """Exact moments of the torque for a Gaussian state (mean `4`)."""
+            from torchpilco.distributions import Prediction
+
+            c, w, inv_l2 = self._full()
+            one = torch.ones(1, dtype=x.mean.dtype, device=x.mean.device)
+            mean, cov, cross = se_moments(x.mean, x.cov, c, w.mT, inv_l2.unsqueeze(0), one, None)
+            return saturate(Prediction(mean, cov, cross), self.max_action)
+
+    return MirrorRBFPolicy
+
+
+_MIRROR_POLICY: type | None = None
+
+
+def _mirror_policy_cls() -> type:
+    global _MIRROR_POLICY
+    if _MIRROR_POLICY is None:
+        _MIRROR_POLICY = _mirror_policy_class()
+    return _MIRROR_POLICY
+
+
 def make_policy(config: CompassGaitConfig):
-    """The RBF policy: ``num_basis`` bases on the raw state, 20 N m, standard-normal init."""
+    """The policy: ``num_basis`` RBF bases on the raw state, 20 N m, standard-normal init.
+
+    ``policy="rbf"``: :class:`~torchpilco.policies.RBFPolicy` (the paper's network);
+    ``policy="mirror_rbf"``: :class:`MirrorRBFPolicy` (left/right coordinates only).
+    """
     from torchpilco.policies import RBFPolicy
 
     g = torch.Generator().manual_seed(int(config.seed))
+    if config.policy == "mirror_rbf":
+        return _mirror_policy_cls()(config.num_basis, 20.0, generator=g).to(torch.float64)
     return RBFPolicy(4, 1, config.num_basis, 20.0, generator=g).to(torch.float64)
+
+
+def _mirror_learner_class():
+    from torchpilco.pilco import PILCO
+
+    class MirrorDataPILCO(PILCO):
+        """PILCO whose GP also sees every transition mirrored (legs swapped, torque negated).
+
+        ``(x, u, Delta) -> (P x, -u, P Delta)`` is exact for the symmetric walker in
+        left/right coordinates; it doubles the GP's training set, not the interaction
+        time (``data_seconds`` counts the real transitions only).
+        """
+
+        def dataset(self):
+            X, Y = super().dataset()
+            idx = list(MIRROR)
+            Xm = torch.cat([X[:, idx], -X[:, 4:5]], -1)
+            return torch.cat([X, Xm]), torch.cat([Y, Y[:, idx]])
+
+    return MirrorDataPILCO
 
 
 def make_learner(config: CompassGaitConfig):
@@ -543,7 +670,8 @@ def make_learner(config: CompassGaitConfig):
         progress=cfg.progress,
         info_state_key=None,
     )
-    return PILCO(
+    cls = _mirror_learner_class() if cfg.mirror_data else PILCO
+    return cls(
         env,
         make_policy(cfg),
         make_cost(cfg, env.params.l).to(dtype),

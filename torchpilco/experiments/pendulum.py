@@ -12,9 +12,13 @@ Setup (all in :class:`PendulumConfig`):
 * policy: an RBF network with ``num_basis`` bases and the sine saturation to 2;
 * cost: the saturating cost of the tip's distance from the top,
   ``1 - exp(-d^2 / (2 a^2))`` with ``d^2 = sin^2 theta + (cos theta - 1)^2``;
+* a 1 s random rollout, then 3 s trials (60 steps: from the bottom a swing-up
+  with the torque bound of 2 takes about that long), so three trials spend the
+  10 s budget;
 * trials start where ``Pendulum-v1`` starts them (uniform angle, ``|thdot| <= 1``)
-  unless ``start = "down"``; the planning distribution ``p(x_0)`` is a broad
-  Gaussian around the bottom;
+  unless ``start = "down"``; the planning distribution ``p(x_0)`` is a narrow
+  Gaussian at the bottom (``x0 = "down"``, the hardest start) or, for particles,
+  particles of the reset distribution itself (``x0 = "uniform"``);
 * success: the mean return of ``test_episodes`` standard ``Pendulum-v1`` episodes
   (200 steps, standard resets, not used as data) above ``solved_return``.
 """
@@ -57,8 +61,13 @@ class PendulumConfig:
         initial_random_steps: steps of the random-action rollout.
         start: ``"uniform"`` (Gymnasium's reset) or ``"down"`` (hanging, ``start_std``).
         start_std: standard deviation of both coordinates for ``start = "down"``.
-        x0_std_theta: std of the angle in ``p(x_0)`` (mean: hanging down, ``pi``).
-        x0_std_thdot: std of the angular velocity in ``p(x_0)``.
+        x0: the planning distribution ``p(x_0)``: ``"auto"`` is ``"uniform"`` for the
+            particle propagator and ``"down"`` otherwise; ``"down"``, a Gaussian around the
+            bottom ``[pi, 0]`` with the two stds below; ``"uniform"``, Gymnasium's own
+            reset distribution (uniform angle, ``|thdot| <= 1``) as ``num_particles``
+            fixed particles, for the particle propagator only.
+        x0_std_theta: std of the angle in the ``"down"`` ``p(x_0)``.
+        x0_std_thdot: std of the angular velocity in the ``"down"`` ``p(x_0)``.
         num_basis: RBF bases.
         cost_width: ``a`` of the saturating cost.
         optimizer: ``"lbfgs"`` or ``"adam"``.
@@ -81,12 +90,13 @@ class PendulumConfig:
     resume: bool = False
     progress: bool = True
     dt: float = 0.05
-    horizon: int = 40
-    initial_random_steps: int = 40
+    horizon: int = 60
+    initial_random_steps: int = 20
     start: str = "uniform"
     start_std: float = 0.1
-    x0_std_theta: float = 1.0
-    x0_std_thdot: float = 0.5
+    x0: str = "auto"
+    x0_std_theta: float = 0.1
+    x0_std_thdot: float = 0.1
     num_basis: int = 30
     cost_width: float = 0.5
     optimizer: str = "lbfgs"
@@ -166,7 +176,7 @@ def make_env(start: str = "uniform", start_std: float = 0.1):
 def make_learner(config: PendulumConfig):
     """The env, policy, cost, propagator and :class:`~torchpilco.PILCO` learner of a config."""
     from torchpilco.costs import SaturatingCost
-    from torchpilco.distributions import Gaussian
+    from torchpilco.distributions import Gaussian, Particles
     from torchpilco.features.angles import AngleFeatures as PolicyAngles
     from torchpilco.features.augmentation import AngleAugmentation
     from torchpilco.models.gp_dynamics import FitConfig
@@ -176,15 +186,35 @@ def make_learner(config: PendulumConfig):
     dtype = torch.float64
     env = make_env(config.start, config.start_std)
     g = torch.Generator().manual_seed(config.seed)
-    x0 = Gaussian(
+    down = Gaussian(
         torch.tensor([math.pi, 0.0], dtype=dtype),
         torch.diag(torch.tensor([config.x0_std_theta, config.x0_std_thdot], dtype=dtype) ** 2),
     )
+    kind = config.x0
+    if kind == "auto":
+        kind = "uniform" if config.propagator == "particles" else "down"
+    if kind == "down":
+        x0 = down
+    elif kind == "uniform":
+        if config.propagator != "particles":
+            raise ValueError(
+                "x0='uniform' (particles of the reset distribution) needs propagator='particles'"
+            )
+        gx = torch.Generator().manual_seed(config.seed + 7919)
+        u = torch.rand(config.num_particles, 2, generator=gx, dtype=dtype) * 2 - 1
+        x0 = Particles(u * torch.tensor([math.pi, 1.0], dtype=dtype))
+    else:
+        raise ValueError(f"x0 must be 'auto', 'down' or 'uniform', got {config.x0!r}")
     # policy on [thdot, sin theta, cos theta], centres drawn from p(x0)
     policy = RBFPolicy(
         2, 1, config.num_basis, max_action=2.0, features=PolicyAngles([0], replace=True)
     ).to(dtype)
-    policy.init_from_states(x0, generator=g, weight_std=0.1, lengthscales=1.0)
+    policy.init_from_states(
+        x0.samples if isinstance(x0, Particles) else x0,
+        generator=g,
+        weight_std=0.1,
+        lengthscales=1.0,
+    )
     cost = SaturatingCost(
         target=torch.tensor([0.0, 1.0], dtype=dtype),
         weight=torch.full((2,), 1.0 / config.cost_width**2, dtype=dtype),

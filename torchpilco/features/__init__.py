@@ -11,8 +11,12 @@ from torchpilco.features.angles import (
     gaussian_sin,
     sin_cos_moments,
 )
+from torchpilco.features.sis import SISResult, sis_features, sure_independence_screening
 
 __all__ = [
+    "SISResult",
+    "sis_features",
+    "sure_independence_screening",
     "AngleFeatures",
     "ChainFeatures",
     "FeatureMap",
