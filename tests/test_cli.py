@@ -82,6 +82,19 @@ def test_registry_flags_reach_the_config(capsys):
         cli.EXPERIMENTS.pop("toy")
 
 
+def test_compass_gait_study_flags_reach_the_config(capsys):
+    """``torchpilco compass-gait --seeds 0-9 --backend ray --workers 4`` sets the study fields;
+    the study flags are refused for an experiment without them."""
+    assert cli.main(["compass-gait", "--seeds", "0-9", "--backend", "ray", "--workers", "4",
+                     "--show-config"]) == 0  # fmt: skip
+    out = capsys.readouterr().out
+    assert "seeds='0-9'" in out and "backend='ray'" in out and "workers=4" in out
+    with pytest.raises(SystemExit) as err:
+        cli.main(["cartpole", "--seeds", "0-3", "--show-config"])
+    assert err.value.code == 2
+    assert "has no field 'seeds'" in capsys.readouterr().err
+
+
 def test_parser_errors_exit_with_usage():
     with pytest.raises(SystemExit) as err:
         cli.main(["cartpole", "--set", "num_basis=many"])

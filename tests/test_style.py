@@ -1,4 +1,4 @@
-"""The code base stays `ruff check` and `ruff format` clean."""
+"""The code base stays `ruff check`, `ruff format` and `mypy` clean."""
 
 from __future__ import annotations
 
@@ -38,3 +38,12 @@ def test_walkers_and_torchpilco_do_not_import_each_other():
         "assert not any(m.startswith('walkers') for m in sys.modules), 'torchpilco imports walkers'"
     )
     subprocess.run([sys.executable, "-c", code], check=True, cwd=ROOT)
+
+
+def test_mypy():
+    """mypy, the project's one type checker, is clean on both packages (pyproject [tool.mypy])."""
+    exe = shutil.which("mypy")
+    if exe is None:
+        pytest.skip("mypy is not installed (pip install -e '.[dev]')")
+    res = subprocess.run([exe], cwd=ROOT, capture_output=True, text=True, check=False)
+    assert res.returncode == 0, res.stdout + res.stderr

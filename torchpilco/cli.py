@@ -65,6 +65,11 @@ def register(name: str, config: type | str, run: Callable[[Any], Any] | str) -> 
 
 
 register(
+    "compass-gait",
+    "torchpilco.experiments.compass_gait:CompassGaitConfig",
+    "torchpilco.experiments.compass_gait:run",
+)
+register(
     "cartpole",
     "torchpilco.experiments.cartpole:CartPoleConfig",
     "torchpilco.experiments.cartpole:run",
@@ -194,6 +199,13 @@ def _parser() -> argparse.ArgumentParser:
         )
         p.add_argument("--no-progress", action="store_true", help="hide the progress bars")
         p.add_argument(
+            "--seeds",
+            metavar="LIST",
+            help="a study over seeds, e.g. 0-9 or 0,3,5 (experiments with a 'seeds' field)",
+        )
+        p.add_argument("--backend", choices=("local", "ray"), help="where a study runs its seeds")
+        p.add_argument("--workers", type=int, metavar="N", help="seeds of a study run at once")
+        p.add_argument(
             "--threads",
             type=int,
             metavar="N",
@@ -220,7 +232,7 @@ def _list_experiments() -> str:
         cls = _resolve(cfg)
         lines.append(f"{name}: {cls.__name__}")
         for f in dataclasses.fields(cls):
-            default = f.default if f.default is not dataclasses.MISSING else f.default_factory()  # type: ignore[misc]
+            default = f.default if f.default is not dataclasses.MISSING else f.default_factory()  # type: ignore[misc,operator]
             lines.append(f"    {f.name} = {default!r}")
     return "\n".join(lines)
 
@@ -249,6 +261,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         "recording": args.recording,
         "out": args.out,
         "propagator": args.propagator,
+        "seeds": args.seeds,
+        "backend": args.backend,
+        "workers": args.workers,
     }
     for key, value in named.items():
         if value is not None:

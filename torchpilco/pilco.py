@@ -454,7 +454,12 @@ class PILCO:
             raise RuntimeError("fit the model first (fit_model)")
         policy = self.policy if policy is None else policy
         states = self.propagator.rollout(
-            self.model, policy, self.initial_state, self.horizon, self.augment, self.policy_dims
+            self.model,
+            policy,  # type: ignore[arg-type]
+            self.initial_state,
+            self.horizon,
+            self.augment,
+            self.policy_dims,
         )
         if any(isinstance(s, Particles) for s in states):
             # sample moments of the cost over each step's own particles
@@ -466,8 +471,8 @@ class PILCO:
             torch.stack([s.cov for s in states]),
             validate=False,
         )
-        ec = self.cost.expected(batch)
-        return states, ec.mean, ec.var
+        expected = self.cost.expected(batch)
+        return states, expected.mean, expected.var
 
     def objective(self) -> Tensor:
         """``J(theta) / (T+1)``: the predicted expected cost per time step (a scalar)."""
@@ -513,7 +518,7 @@ class PILCO:
         """
         cfg = self.config
         params = _policy_params(self.policy)
-        best = {"value": math.inf, "params": _snapshot(params)}
+        best: dict[str, Any] = {"value": math.inf, "params": _snapshot(params)}
         info: dict[str, Any] = {"evals": 0, "crashes": [], "start": math.nan}
         budget = self._budget()
 
@@ -546,10 +551,10 @@ class PILCO:
             self.optimizer = opt
             try:
                 if isinstance(opt, torch.optim.LBFGS):
-                    opt.step(closure)
+                    opt.step(closure)  # type: ignore[arg-type]
                 else:
                     for _ in range(remaining):
-                        opt.step(closure)
+                        opt.step(closure)  # type: ignore[arg-type]
                 break  # finished normally
             except (OptimizationCrash, RuntimeError, ValueError) as err:
                 if not _is_numerical_failure(err):

@@ -270,7 +270,7 @@ ENV_ID = "walkers/CartPoleSwingUp-v0"
 def register() -> None:
     """Register :data:`ENV_ID` with Gymnasium (idempotent; done on import)."""
     if ENV_ID not in gym.registry:
-        gym.register(id=ENV_ID, entry_point=CartPoleSwingUpEnv)
+        gym.register(id=ENV_ID, entry_point=CartPoleSwingUpEnv)  # type: ignore[arg-type]
 
 
 register()

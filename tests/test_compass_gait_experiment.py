@@ -1,0 +1,227 @@
+"""Tests of the compass gait experiment (paper Sec. III-A; torchpilco.experiments.compass_gait)."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+
+import numpy as np
+import pytest
+import torch
+
+from torchpilco.distributions import Gaussian, Particles
+from torchpilco.experiments import compass_gait as cg
+from torchpilco.experiments.compass_gait import (
+    CompassGaitConfig,
+    evaluate_policy,
+    make_cost,
+    make_env,
+    parse_seeds,
+    run,
+    run_study,
+)
+
+
+def _tiny(tmp_path, **kw) -> CompassGaitConfig:
+    return CompassGaitConfig(out=str(tmp_path / "run"), smoke=True, progress=False, **kw)
+
+
+# -- the initial state and the reference walker ----------------------------------------------
+
+
+def test_initial_state_allows_an_uphill_walk():
+    """From starts drawn from p(x_0) a hand-made feedback law walks >= 10 steps, >= 3 m uphill.
+
+    (The docs measure all 10 test starts: 9 succeed; here the first three, for speed.)
+    """
+    cfg = CompassGaitConfig(test_starts=3, success_min=3)
+    res = evaluate_policy(None, cfg, swing_torque=cg.reference_controller)
+    assert res["successes"] == 3, res
+    assert min(res["steps"]) >= 10 and min(res["distance"]) >= 3.0 and not any(res["fell"])
+
+
+def test_left_right_wrapper_has_the_stance_swing_physics():
+    """Left/right observations with the torque following the swing leg: the same walk as the
+    stance/swing env; the env's own left/right mode (torque on the same leg) differs."""
+    walks = {}
+    for coords, follow in (("left_right", True), ("stance_swing", True), ("left_right", False)):
+        cfg = CompassGaitConfig(coordinates=coords, torque_follows_swing=follow)
+        env = make_env(cfg)
+        walks[coords, follow] = cg.walk(
+            env, None, 2.0, seed=3, swing_torque=cg.reference_controller
+        )
+    a, b, c = walks["left_right", True], walks["stance_swing", True], walks["left_right", False]
+    np.testing.assert_allclose(a["states_stance_swing"], b["states_stance_swing"], atol=1e-12)
+    assert a["num_steps"] >= 2 and list(a["stance"]) == list(b["stance"])
+    # the observations are the left/right relabelling of the stance/swing state
+    from walkers.compass_gait import stance_swing_to_left_right
+
+    for x, y, st in zip(a["states"], a["states_stance_swing"], a["stance"], strict=True):
+        np.testing.assert_allclose(x, stance_swing_to_left_right(y, str(st)), atol=1e-12)
+    n = min(len(a["states"]), len(c["states"]))
+    assert np.abs(a["states"][:n] - c["states"][:n]).max() > 1e-3
+
+
+def test_paper_mean_falls_backwards():
+    """math.md's reading of the paper's mean: the walker falls backwards, whatever the torque."""
+    from walkers.compass_gait import CompassGaitParams, swing_dynamics
+
+    y = np.array(cg.PAPER_INITIAL_MEAN)
+    acc = [swing_dynamics(y, u, CompassGaitParams())[2] for u in np.linspace(-20, 20, 41)]
+    assert max(acc) < -4.0
+
+
+# -- the cost -------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("coordinates", ["left_right", "stance_swing"])
+@pytest.mark.parametrize("variant", ["height", "height_velocity"])
+def test_cost_expectation_is_exact(coordinates, variant):
+    """E[c] and var[c] under a Gaussian state against Monte Carlo (5 standard errors)."""
+    cfg = CompassGaitConfig(coordinates=coordinates, cost=variant)
+    cost = make_cost(cfg)
+    g = torch.Generator().manual_seed(1)
+    mean = torch.tensor([-0.1, 0.2, 0.8, -1.0])
+    A = torch.randn(4, 4, generator=g)
+    cov = 0.05 * A @ A.mT + torch.diag(torch.tensor([0.02, 0.03, 0.3, 0.4]))
+    x = Gaussian(mean, cov)
+    ec = cost.expected(x)
+    n = 400_000
+    c = cost(x.sample(n, generator=g))
+    se_mean = c.std() / math.sqrt(n)
+    assert abs(ec.mean - c.mean()) < 5 * se_mean
+    # var[c]: the standard error of the sample variance from the fourth central moment
+    d = c - c.mean()
+    se_var = ((d**4).mean() - c.var() ** 2).clamp_min(0).sqrt() / math.sqrt(n)
+    assert abs(ec.var - c.var()) < 5 * se_var + 1e-12
+    # particles: the sample mean and the unbiased sample variance
+    p = Particles(x.sample(500, generator=g))
+    ep = cost.expected(p)
+    vals = cost(p.samples)
+    assert torch.allclose(ep.mean, vals.mean()) and torch.allclose(ep.var, vals.var())
+
+
+def test_cost_values_and_shape():
+    """The cost lies in [0, 1]; it is 0 for an upright stance leg walking at v*."""
+    for coordinates in ("left_right", "stance_swing"):
+        cfg = CompassGaitConfig(coordinates=coordinates)
+        cost = make_cost(cfg)
+        x = torch.randn(1000, 4) * torch.tensor([0.5, 0.5, 2.0, 2.0])
+        c = cost(x)
+        assert c.shape == (1000,) and (c >= 0).all() and (c <= 1).all()
+        upright = torch.tensor([[0.0, 0.3, cfg.target_speed, -2.0]])
+        assert cost(upright).item() < 1e-12
+    h = make_cost(CompassGaitConfig(cost="height"))
+    # left/right "soft or": either leg vertical gives zero height cost
+    assert h(torch.tensor([[0.0, 0.4, 0, 0], [0.4, 0.0, 0, 0]])).abs().max() < 1e-12
+
+
+# -- configuration --------------------------------------------------------------------------
+
+
+def test_parse_seeds_and_bad_config():
+    assert parse_seeds("0-3") == [0, 1, 2, 3]
+    assert parse_seeds("0-2,7,2") == [0, 1, 2, 7]
+    assert parse_seeds([4, 1]) == [4, 1]
+    for bad in ("", "3-1", "a", "1,-2"):
+        with pytest.raises(ValueError):
+            parse_seeds(bad)
+    for field, value in (
+        ("propagator", "exact"),
+        ("coordinates", "polar"),
+        ("cost", "speed"),
+        ("dt", 0.0),
+        ("initial_mean", (0.0, 1.0)),
+        ("success_min", 11),
+        ("backend", "slurm"),
+    ):
+        with pytest.raises(ValueError, match=field):
+            CompassGaitConfig(**{field: value}).validate()
+    with pytest.raises(ValueError, match="backend"):
+        run_study(CompassGaitConfig(), [0], backend="slurm")
+
+
+def test_env_of_config():
+    env = make_env(CompassGaitConfig(coordinates="stance_swing", dt=0.1))
+    obs, info = env.reset(seed=0)
+    assert env.dt == 0.1 and info["stance"] == "left"
+    assert np.allclose(obs, cg.INITIAL_MEAN, atol=0.05)
+
+
+# -- runs -----------------------------------------------------------------------------------
+
+
+def test_smoke_run_writes_outputs_and_resumes(tmp_path):
+    """A tiny run writes both PNGs, the recording and the checkpoint; resume continues it."""
+    cfg = _tiny(tmp_path, iterations=1, stop_when_solved=False)
+    res = run(cfg)
+    out = tmp_path / "run"
+    assert res.summary["policy_parameters"] == res.learner.policy.num_parameters
+    for name in ("learning_curve.png", "gait.png", "run.rrd", "checkpoint.pt", "summary.json"):
+        assert (out / name).exists() and (out / name).stat().st_size > 0, name
+    assert res.learner.iteration == 1
+    s1 = json.loads((out / "summary.json").read_text())
+    assert len(s1["learning_curve"]["data_seconds"]) == 2  # 0 s (random policy) + 1 iteration
+    assert "test" in res.records[0] and len(res.records[0]["test"]["success"]) == 2
+    # resume: one more iteration on top of the checkpoint, the first one kept
+    res2 = run(_tiny(tmp_path, iterations=2, stop_when_solved=False, resume=True))
+    assert res2.learner.iteration == 2
+    assert res2.records[0]["data_seconds"] == res.records[0]["data_seconds"]
+    assert res2.records[0]["episode_seed"] == res.records[0]["episode_seed"]
+    assert torch.equal(res2.learner.episodes[0].states, res.learner.episodes[0].states)
+    s2 = json.loads((out / "summary.json").read_text())
+    assert len(s2["learning_curve"]["data_seconds"]) == 3
+    # the recording (rewritten on resume) holds, per iteration, the walker's geometry and the
+    # predicted state distribution against the actual trajectory; its entity paths are
+    # stored as plain strings in the .rrd file
+    data = (out / "run.rrd").read_bytes()
+    for k in (1, 2):
+        for entity in ("walker/world/left_leg", "walker/world/right_leg", "state/q_l/mean",
+                       "state/q_l/upper", "state/q_l/actual", "cost/predicted"):  # fmt: skip
+            assert f"iterations/{k:03d}/{entity}".encode() in data, (k, entity)
+    assert b"learning_curve/predicted" in data
+
+
+def test_local_study_two_seeds(tmp_path):
+    """The local backend: two tiny seeds in two worker processes, apart, and the Fig. 5 curve."""
+    cfg = _tiny(tmp_path, iterations=1, stop_when_solved=False, recording="none")
+    res = run_study(cfg, "0-1", backend="local", workers=2)
+    out = tmp_path / "run"
+    assert (out / "study.json").exists() and (out / "learning_curve.png").exists()
+    for s in (0, 1):
+        assert (out / f"seed_{s}" / "checkpoint.pt").exists()
+        assert (out / f"seed_{s}" / "gait.png").exists()
+    assert [p["seed"] for p in res.summary["per_seed"]] == [0, 1]
+    a, b = (sm["learning_curve"]["cost"] for sm in res.summaries)
+    assert a != b  # different seeds, different runs
+
+
+def test_ray_study(tmp_path):
+    """The Ray backend on a local cluster started here (skipped without Ray)."""
+    ray = pytest.importorskip("ray")
+    cfg = _tiny(tmp_path, iterations=1, stop_when_solved=False, recording="none")
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    try:
+        res = run_study(cfg, [0, 1], backend="ray", workers=2)
+    finally:
+        ray.shutdown()
+    assert res.summary["backend"] == "ray"
+    for s in (0, 1):
+        assert os.path.exists(tmp_path / "run" / f"seed_{s}" / "checkpoint.pt")
+
+
+def test_ray_missing_message(monkeypatch, tmp_path):
+    """Without Ray the backend says how to install it."""
+    import builtins
+
+    real_import = builtins.__import__
+
+    def fake_import(name, *args, **kwargs):
+        if name == "ray":
+            raise ImportError("No module named 'ray'")
+        return real_import(name, *args, **kwargs)
+
+    monkeypatch.setattr(builtins, "__import__", fake_import)
+    with pytest.raises(ImportError, match=r"pip install torchpilco\[ray\]"):
+        run_study(_tiny(tmp_path), [0], backend="ray", workers=1)

@@ -1,0 +1,1273 @@
+"""The headline experiment: PILCO walks the compass gait walker up a 1 degree slope.
+
+Paper Sec. III-A, Figs. 4 and 5; the walker is :class:`walkers.compass_gait.CompassGaitEnv`
+(math.md Sec. 8: legs 1 m and 5 kg, hip 10 kg, hip torque in ``[-20, 20]`` N m,
+slope 1 degree uphill).
+
+Setup (all in :class:`CompassGaitConfig`):
+
+* **state** ``x`` (`4`): the paper's left/right leg angles and rates
+  ``[q_l, q_r, dq_l, dq_r]`` (``coordinates="left_right"``), or the stance/swing state
+  ``[th_st, th_sw, dth_st, dth_sw]`` (``coordinates="stance_swing"``); angles from the
+  true vertical, positive when the hip is ahead of that leg's foot;
+* **dynamics model**: a GP from ``(x_t, u_t)`` in ``R^5`` to ``x_{t+1} - x_t`` in ``R^4``
+  (one GP per target, ARD squared-exponential kernels); control period ``dt``;
+* **initial data**: ``initial_random_rollouts`` episodes of uniformly random hip torques
+  started from ``p(x_0)``;
+* **policy**: an RBF network with 50 bases on the raw 4-D state, bounded to
+  ``[-20, 20]`` N m by PILCO's sine saturation, every parameter drawn from a standard
+  normal (the paper). Its parameter count is ``50 * 4 + 50 + 4 = 254``; the paper's 305
+  is ``50 * 5 + 50 + 5``, a 5-D network input such as one angle replaced by its sine
+  and cosine (``RBFPolicy(4, 1, 50, 20.0, features=AngleFeatures([0], replace=True))``
+  has 305); the paper does not say which input it used;
+* **initial state distribution** ``p(x_0) = N(mu_0, 1e-4 I)`` with the left leg in
+  stance and ``mu_0 = [-0.36, 0.23, 1.5, -0.8]`` (see *The initial state* below);
+* **cost** ``c(x) = (c_h(x) + w_v c_v(x)) / (1 + w_v)`` (``cost="height_velocity"``) or
+  ``c = c_h`` (``cost="height"``), built from :class:`~torchpilco.costs.SaturatingCost`
+  terms whose expectation under a Gaussian state is exact (see *The cost* below);
+* **propagation**: moment matching (default), linearisation or particles.
+
+The initial state
+-----------------
+math.md reads the paper's mean ``[-0.36, 0.23, 0, -0.8]`` as the stance foot 0.36 rad
+ahead of the hip with the hip at rest. On the uphill slope the walker then falls
+backwards whatever the hip torque (the stance leg's acceleration lies between -6.6 and
+-4.5 rad/s^2 for every admissible torque; walkers' docs), so that reading cannot produce a
+walk. We keep the paper's leg angles, its swing-leg rate and its covariance, and give the
+stance leg the forward rate ``dq_l = 1.5`` rad/s that a walker has just after a heel
+strike: the posture the paper describes ("the swing leg swinging forward toward the
+incline") with the momentum that makes the uphill walk possible. The walker vaults over
+its stance foot passively from 1.3 rad/s on; 1.5 rad/s leaves a margin over
+``Sigma_0 = 1e-4 I``. A hand-made feedback law (:func:`reference_controller`: push the
+swing leg forward early in the stance, then hold it 0.41 rad ahead) walks 17 steps and
+3.1-3.5 m up the slope in 10 s from 9 of the 10 test starts at ``dt = 0.1`` s, so
+success is possible.
+
+The cost
+--------
+Both terms are sums of saturating costs ``1 - exp(-1/2 (x - z)^T W (x - z))`` of the
+*raw* Gaussian state, so ``E[c]`` and ``var[c]`` are exact (math.md Sec. 5; particles:
+the sample mean and variance). With ``e(q) = exp(-q^2 / (2 a_h^2))`` and
+``r(q, dq) = exp(-q^2 / (2 a_v^2) - (l dq - v*)^2 / (2 b^2))``:
+
+* stance/swing coordinates (the stance leg is known):
+  ``c_h = 1 - e(th_st)`` and ``c_v = 1 - r(th_st, dth_st)``. The hip's height deficit is
+  ``l (1 - cos th_st)``, a monotone function of ``|th_st|``, so ``c_h`` is a saturating
+  function of the distance of the hip's height from fully upright; ``l dth_st`` is the
+  hip's velocity along its arc about the stance foot (its horizontal part is
+  ``l cos(th_st) dth_st``, within 7% of it for ``|th_st| < 0.36``), and ``c_v`` penalises
+  it being far from the target speed ``v*`` (small or backwards hip velocities).
+* left/right coordinates (the stance leg is not in the state): the stance leg is the
+  more vertical one (its foot is the lower one, the swing foot being above the slope),
+  and the cost asks that *some* leg be near vertical (resp. near vertical and moving
+  forward at ``v*``) by the product ("soft or")
+  ``c_h = (1 - e(q_l)) (1 - e(q_r)) = 1 - e(q_l) - e(q_r) + e(q_l) e(q_r)`` and
+  ``c_v = (1 - r(q_l, dq_l)) (1 - r(q_r, dq_r))``. Each product expands into saturating
+  costs (``e(q_l) e(q_r)`` is one Gaussian in ``(q_l, q_r)``), so the expectation is
+  exact. ``c_h <= min_i (1 - e(q_i))`` with equality when one leg is vertical; while the
+  swing leg is the more inclined one this is the height cost of the stance leg up to
+  the other leg's factor.
+
+Success (the issue's test): from ``test_starts`` (10) states drawn from ``p(x_0)``,
+walk ``test_seconds`` (10 s) of simulated time; a start succeeds with no fall, at
+least 10 heel strikes and at least 3 m walked up the slope; the controller succeeds with
+at least ``success_min`` (9) successful starts.
+
+Outputs in ``config.out``: the checkpoint and ``learning_curve.json`` (``--resume``
+continues from them), ``summary.json``, ``learning_curve.png`` (Fig. 5), ``gait.png`` (a
+strip of the final gait, left leg blue and right leg red as in Fig. 4) and the Rerun
+recording ``run.rrd`` (for every iteration the walker's geometry over time, the predicted
+state distribution against the actual trajectory, and the costs). :func:`run_study`
+runs several seeds in parallel (local processes or Ray).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import math
+import os
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+
+from torchpilco.distributions import Prediction
+from torchpilco.experiments import ExperimentResult, make_propagator, recording_path, write_json
+from torchpilco.policies import Policy, saturate, saturate_points
+from torchpilco.propagation.moment_matching import se_moments
+
+__all__ = [
+    "CompassGaitConfig",
+    "INITIAL_MEAN",
+    "STATE_NAMES",
+    "MirrorRBFPolicy",
+    "evaluate_policy",
+    "make_cost",
+    "make_env",
+    "make_learner",
+    "parse_seeds",
+    "plot_learning_curve",
+    "reference_controller",
+    "run",
+    "run_study",
+    "main",
+    "trajectory_cost",
+]
+
+logger = logging.getLogger(__name__)
+
+#: The initial state mean ``[q_l, q_r, dq_l, dq_r]`` (left leg in stance): the paper's
+#: leg angles and swing rate with a forward stance-leg rate (see the module docstring).
+INITIAL_MEAN = (-0.36, 0.23, 1.5, -0.8)
+#: The paper's initial mean as math.md reads it (the walker falls backwards from it).
+PAPER_INITIAL_MEAN = (-0.36, 0.23, 0.0, -0.8)
+
+STATE_NAMES = {
+    "left_right": ("q_l", "q_r", "dq_l", "dq_r"),
+    "stance_swing": ("th_st", "th_sw", "dth_st", "dth_sw"),
+}
+_COSTS = ("height", "height_velocity")
+
+
+@dataclass
+class CompassGaitConfig:
+    """Settings of the compass gait experiment (see the module docstring).
+
+    Attributes:
+        seed: seed of the run (policy initialisation, random torques, episodes).
+        iterations: most learning iterations (trials after the random rollouts).
+        propagator: ``"moment_matching"``, ``"linearization"`` or ``"particles"``.
+        num_particles: particles for ``"particles"``.
+        out: output folder (checkpoint, learning curve, figures, summary).
+        recording: ``.rrd`` path; ``"auto"``: ``<out>/run.rrd``; ``"none"``: none.
+        resume: continue from the checkpoint in ``out``.
+        progress: progress bars.
+        smoke: a tiny run (a couple of iterations, few optimiser steps) for tests.
+        coordinates: ``"left_right"`` (the paper) or ``"stance_swing"``.
+        cost: ``"height_velocity"`` (the paper's walking cost) or ``"height"`` (Fig. 4's
+            ablation: the hip height alone).
+        dt: control period (s).
+        horizon_seconds: length of a trial and of the predictions (s).
+        initial_random_rollouts: random-torque episodes before the first iteration.
+        initial_random_seconds: their length (s; shorter if the walker falls).
+        initial_mean: ``mu_0`` in the env's coordinates (left leg in stance, where both
+            coordinate systems agree).
+        initial_var: ``Sigma_0 = initial_var * I``.
+        num_basis: RBF bases of the policy.
+        policy: ``"rbf"`` (:class:`~torchpilco.policies.RBFPolicy`, the paper's network),
+            ``"mirror_rbf"`` (:class:`MirrorRBFPolicy`, the same controller for either
+            stance leg; left/right coordinates only) or ``"auto"``: ``"mirror_rbf"`` in
+            left/right coordinates, ``"rbf"`` in stance/swing coordinates.
+        mirror_data: in left/right coordinates, the GP also learns from every transition
+            with the legs swapped (the walker's symmetry); ignored in stance/swing
+            coordinates, whose state is already the same for either leg.
+        height_width: ``a_h`` (rad) of the height term.
+        velocity_window: ``a_v`` (rad), the leg-angle window of the velocity term.
+        velocity_width: ``b`` (m/s) of the velocity term.
+        target_speed: ``v*`` (m/s), the hip speed the velocity term asks for.
+        velocity_weight: ``w_v``.
+        optimizer: ``"lbfgs"`` or ``"adam"``.
+        policy_iterations: L-BFGS iterations per optimisation.
+        policy_max_evals: objective evaluations per optimisation.
+        restarts: optimisation restarts per iteration (from the optimised policy with every
+            parameter perturbed by ``N(0, restart_noise^2)``; the best is kept).
+        restart_noise: see ``restarts``.
+        fit_max_iter: GP fitting iterations.
+        max_leg_angle: fall threshold of a leg's angle from the vertical (rad).
+        torque_follows_swing: in left/right coordinates, keep the commanded torque on the
+            swing leg through a heel strike inside a control period (as the env's
+            stance/swing mode does); False: on the same physical leg (the env's left/right
+            mode). See :func:`make_env`.
+        test_starts: test starts for the success test (after every iteration).
+        test_seconds: simulated time of a test walk (s).
+        test_seed: seed of the first test start (``test_seed + i`` for the i-th).
+        success_steps: heel strikes a successful walk needs.
+        success_distance: distance up the slope a successful walk needs (m).
+        success_min: successful starts a successful controller needs.
+        stop_when_solved: stop iterating at the first success.
+        strip_frames: frames of the gait strip.
+        torch_threads: torch intra-op threads (1 is fastest for these small problems,
+            many times faster than the default on a loaded 2-core machine).
+        seeds: a study instead of one run: seeds as ``"0-9"`` or ``"0,3,5"`` (empty: one
+            run with ``seed``).
+        backend: ``"local"`` (worker processes) or ``"ray"``, for a study.
+        workers: parallel seeds of a study.
+    """
+
+    seed: int = 0
+    iterations: int = 6
+    propagator: str = "moment_matching"
+    num_particles: int = 100
+    out: str = "runs/compass_gait"
+    recording: str = "auto"
+    resume: bool = False
+    progress: bool = True
+    smoke: bool = False
+    coordinates: str = "left_right"
+    cost: str = "height_velocity"
+    dt: float = 0.1
+    horizon_seconds: float = 2.0
+    initial_random_rollouts: int = 2
+    initial_random_seconds: float = 1.0
+    initial_mean: tuple[float, ...] = INITIAL_MEAN
+    initial_var: float = 1e-4
+    num_basis: int = 50
+    policy: str = "auto"
+    mirror_data: bool = True
+    height_width: float = 0.35
+    velocity_window: float = 0.6
+    velocity_width: float = 0.5
+    target_speed: float = 1.0
+    velocity_weight: float = 1.0
+    optimizer: str = "lbfgs"
+    policy_iterations: int = 50
+    policy_max_evals: int = 60
+    restarts: int = 0
+    restart_noise: float = 0.3
+    fit_max_iter: int = 60
+    max_leg_angle: float = math.pi / 2
+    torque_follows_swing: bool = True
+    test_starts: int = 10
+    test_seconds: float = 10.0
+    test_seed: int = 10_000
+    success_steps: int = 10
+    success_distance: float = 3.0
+    success_min: int = 9
+    stop_when_solved: bool = True
+    strip_frames: int = 8
+    torch_threads: int = 1
+    seeds: str = ""
+    backend: str = "local"
+    workers: int = 2
+
+    def validate(self) -> None:
+        """Raise a ``ValueError`` naming the first bad field."""
+        from torchpilco.experiments import PROPAGATORS
+
+        if self.propagator not in PROPAGATORS:
+            raise ValueError(f"propagator must be one of {PROPAGATORS}, got {self.propagator!r}")
+        if self.coordinates not in STATE_NAMES:
+            raise ValueError(
+                f"coordinates must be one of {tuple(STATE_NAMES)}, got {self.coordinates!r}"
+            )
+        if self.cost not in _COSTS:
+            raise ValueError(f"cost must be one of {_COSTS}, got {self.cost!r}")
+        if self.policy not in ("auto", "rbf", "mirror_rbf"):
+            raise ValueError(f"policy must be 'auto', 'rbf' or 'mirror_rbf', got {self.policy!r}")
+        if self.coordinates != "left_right" and self.policy == "mirror_rbf":
+            raise ValueError(
+                "policy='mirror_rbf' needs coordinates='left_right' (the stance/swing state "
+                "is already the same for either leg)"
+            )
+        if self.backend not in ("local", "ray"):
+            raise ValueError(f"backend must be 'local' or 'ray', got {self.backend!r}")
+        if len(self.initial_mean) != 4:
+            raise ValueError(f"initial_mean must have 4 entries, got {self.initial_mean!r}")
+        for name in (
+            "dt",
+            "horizon_seconds",
+            "initial_random_seconds",
+            "initial_var",
+            "height_width",
+            "velocity_window",
+            "velocity_width",
+            "test_seconds",
+            "max_leg_angle",
+        ):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+                raise ValueError(f"{name} must be a positive number, got {value!r}")
+        for name in ("iterations", "initial_random_rollouts", "num_basis", "test_starts"):
+            if not getattr(self, name) >= 1:
+                raise ValueError(f"{name} must be at least 1, got {getattr(self, name)!r}")
+        if self.velocity_weight < 0:
+            raise ValueError(f"velocity_weight must be non-negative, got {self.velocity_weight}")
+        if not 1 <= self.success_min <= self.test_starts:
+            raise ValueError(
+                f"success_min must be in [1, test_starts={self.test_starts}], "
+                f"got {self.success_min}"
+            )
+        if self.workers < 1:
+            raise ValueError(f"workers must be at least 1, got {self.workers}")
+        if self.seeds:
+            parse_seeds(self.seeds)
+
+    def effective(self) -> CompassGaitConfig:
+        """The configuration that actually runs: ``smoke`` shrinks every expensive part."""
+        if not self.smoke:
+            return self
+        return dataclasses.replace(
+            self,
+            iterations=min(self.iterations, 2),
+            horizon_seconds=min(self.horizon_seconds, 0.3),
+            initial_random_rollouts=1,
+            initial_random_seconds=min(self.initial_random_seconds, 0.3),
+            num_basis=min(self.num_basis, 10),
+            num_particles=min(self.num_particles, 20),
+            policy_iterations=2,
+            policy_max_evals=3,
+            restarts=0,
+            fit_max_iter=5,
+            test_starts=min(self.test_starts, 2),
+            test_seconds=min(self.test_seconds, 0.5),
+            success_min=min(self.success_min, min(self.test_starts, 2)),
+            strip_frames=min(self.strip_frames, 2),
+        )
+
+    @property
+    def horizon(self) -> int:
+        """``T``, steps per trial and prediction."""
+        return max(1, int(round(self.horizon_seconds / self.dt)))
+
+
+def parse_seeds(text: str | Sequence[int]) -> list[int]:
+    """Seeds from ``"0-9"``, ``"0,3,5"``, ``"0-2,7"`` or a sequence of ints.
+
+    Returns:
+        The seeds in the given order, without repeats.
+    """
+    if not isinstance(text, str):
+        seeds = [int(s) for s in text]
+    else:
+        seeds = []
+        for part in text.split(","):
+            part = part.strip()
+            if not part:
+                continue
+            lo, sep, hi = part.partition("-")
+            try:
+                if sep:
+                    a, b = int(lo), int(hi)
+                    if b < a:
+                        raise ValueError
+                    seeds += list(range(a, b + 1))
+                else:
+                    seeds.append(int(part))
+            except ValueError:
+                raise ValueError(f"seeds must look like '0-9' or '0,3,5', got {text!r}") from None
+    out = list(dict.fromkeys(seeds))
+    if not out:
+        raise ValueError(f"no seeds in {text!r}")
+    if any(s < 0 for s in out):
+        raise ValueError(f"seeds must be non-negative, got {out}")
+    return out
+
+
+def _make_propagator(config: CompassGaitConfig):
+    return make_propagator(config.propagator, config.num_particles, config.seed)
+
+
+# ----------------------------------------------------------------------------------------
+# environment, cost, policy, learner
+# ----------------------------------------------------------------------------------------
+#: the leg swap ``P`` of a left/right state ``[q_l, q_r, dq_l, dq_r]``
+MIRROR = (1, 0, 3, 2)
+
+
+class MirrorRBFPolicy(Policy):
+    """An RBF policy that is the same controller for either stance leg.
+
+    The walker is mirror symmetric: swapping the legs, ``x -> P x``, and the sign of
+    the hip torque gives the same dynamics. This network has ``M`` learned bases
+    ``(c_i, w_i)`` and their mirror images ``(P c_i, -w_i)``:
+
+        u' = sum_i w_i [phi(x; c_i) - phi(x; P c_i)],   u = u_max (9 sin u' + sin 3u') / 8
+
+    with shared axis-aligned widths tied across the legs (one for the two angles, one
+    for the two rates), so ``pi(P x) = -pi(x)`` exactly: what it learns while one leg
+    is in stance applies when the other one is. It is an RBF network of ``2 M`` bases
+    with tied parameters, so its moments under a Gaussian state are the exact ones of
+    :class:`~torchpilco.policies.RBFPolicy` (math.md Sec. 2). Parameters:
+    ``M * 4 + M + 2`` (252 for ``M = 50``), drawn from a standard normal.
+
+    Args:
+        num_basis: ``M``.
+        max_action: the torque bound (N m).
+        generator: random-number generator of the initialisation.
+    """
+
+    def __init__(
+        self, num_basis: int, max_action: float = 20.0, generator: torch.Generator | None = None
+    ) -> None:
+        if isinstance(num_basis, bool) or not isinstance(num_basis, int) or num_basis < 1:
+            raise ValueError(f"num_basis must be a positive int, got {num_basis!r}")
+        super().__init__(4, 1)
+        self.num_basis = num_basis
+        self.max_action = float(max_action)
+        self.centres = nn.Parameter(torch.empty(num_basis, 4))
+        self.log_lengthscales = nn.Parameter(torch.empty(2))
+        self.weights = nn.Parameter(torch.empty(num_basis, 1))
+        with torch.no_grad():
+            for p in (self.centres, self.log_lengthscales, self.weights):
+                p.normal_(generator=generator)
+
+    def _full(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """All ``2 M`` centres `2M x 4`, weights `2M x 1` and inverse squared widths `4`."""
+        c = torch.cat([self.centres, self.centres[:, list(MIRROR)]], 0)
+        w = torch.cat([self.weights, -self.weights], 0)
+        ll = self.log_lengthscales
+        inv_l2 = torch.exp(-2.0 * torch.stack([ll[0], ll[0], ll[1], ll[1]]))
+        return c, w, inv_l2
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """Torques `... x 1` for states `... x 4`."""
+        if not isinstance(x, torch.Tensor) or x.shape[-1] != 4:
+            raise ValueError("MirrorRBFPolicy expects `... x 4` states")
+        c, w, inv_l2 = self._full()
+        d2 = (((x.unsqueeze(-2) - c) ** 2) * inv_l2).sum(-1)
+        return saturate_points(torch.exp(-0.5 * d2) @ w, self.max_action)
+
+    def predict(self, x):
+        """Exact moments of the torque for a Gaussian state (mean `4`)."""
+        c, w, inv_l2 = self._full()
+        one = torch.ones(1, dtype=x.mean.dtype, device=x.mean.device)
+        mean, cov, cross = se_moments(x.mean, x.cov, c, w.mT, inv_l2.unsqueeze(0), one, None)
+        return saturate(Prediction(mean, cov, cross), self.max_action)
+
+
+def _swing_torque_wrapper_class():
+    import gymnasium
+
+    from walkers.compass_gait import left_right_to_stance_swing
+
+    class LeftRightSwingTorque(gymnasium.Wrapper):
+        """Left/right observations, with the commanded torque following the swing leg.
+
+        Wraps a ``CompassGaitEnv(coordinates="stance_swing")``: observations are the
+        paper's ``[q_l, q_r, dq_l, dq_r]`` (``info["state_left_right"]``) and the action
+        is the left/right torque ``u`` (``+u`` on the right leg at the start of the
+        period, as in the env's own left/right mode). The difference from that mode is at
+        a heel strike inside a control period: the env's left/right mode keeps the torque
+        on the same physical leg (a motor fixed between the legs), this wrapper keeps it
+        on the swing leg (the new swing leg gets the torque the old one had), like the
+        env's stance/swing mode. Both coordinate systems then have the same physics and
+        differ only in the state the learner sees.
+
+        Args:
+            env: a stance/swing ``CompassGaitEnv``.
+        """
+
+        def __init__(self, env) -> None:
+            super().__init__(env)
+            if env.unwrapped.coordinates != "stance_swing":
+                raise ValueError("LeftRightSwingTorque wraps a stance/swing CompassGaitEnv")
+            self.dt = env.unwrapped.dt
+            self.params = env.unwrapped.params
+            self.coordinates = "left_right"
+            self._stance = "left"
+
+        def reset(self, *, seed=None, options=None):
+            options = None if options is None else dict(options)
+            if options is not None and options.get("state") is not None:
+                stance = options.get("stance", "left")
+                options["state"] = left_right_to_stance_swing(options["state"], stance)
+            _, info = self.env.reset(seed=seed, options=options)
+            self._stance = info["stance"]
+            return np.asarray(info["state_left_right"], dtype=np.float64), info
+
+        def step(self, action):
+            a = np.asarray(action, dtype=np.float64).reshape(-1)
+            u = a if self._stance == "left" else -a
+            _, reward, terminated, truncated, info = self.env.step(u)
+            self._stance = info["stance"]
+            obs = np.asarray(info["state_left_right"], dtype=np.float64)
+            return obs, reward, terminated, truncated, info
+
+    return LeftRightSwingTorque
+
+
+def make_env(config: CompassGaitConfig, **kwargs: Any):
+    """The walker of a config: 1 degree uphill, ``dt``, its coordinates and ``p(x_0)``.
+
+    With ``coordinates="left_right"`` and ``torque_follows_swing`` (the default) the env
+    is a stance/swing :class:`~walkers.compass_gait.CompassGaitEnv` seen through a
+    wrapper with left/right observations and actions whose torque stays on the swing
+    leg through a heel strike (``LeftRightSwingTorque``); without
+    ``torque_follows_swing`` it is the env's own left/right mode (the torque stays on
+    the same physical leg).
+
+    Args:
+        config: the configuration.
+        **kwargs: more :class:`~walkers.compass_gait.CompassGaitEnv` arguments.
+
+    Returns:
+        The environment (observation `4` in ``config.coordinates``, action `1` in N m).
+    """
+    from walkers.compass_gait import CompassGaitEnv, CompassGaitParams
+
+    params = CompassGaitParams(max_leg_angle=float(config.max_leg_angle))
+    wrap = config.coordinates == "left_right" and config.torque_follows_swing
+    env = CompassGaitEnv(
+        params,
+        dt=config.dt,
+        coordinates="stance_swing" if wrap else config.coordinates,
+        initial_mean=np.asarray(config.initial_mean, dtype=np.float64),
+        initial_cov=config.initial_var * np.eye(4),
+        **kwargs,
+    )
+    return _swing_torque_wrapper_class()(env) if wrap else env
+
+
+def make_cost(config: CompassGaitConfig, leg_length: float = 1.0):
+    """The immediate cost of a config (module docstring, *The cost*).
+
+    Args:
+        config: the configuration (``coordinates``, ``cost`` and the widths).
+        leg_length: ``l`` (m), converts leg rates to hip speeds.
+
+    Returns:
+        A :class:`~torchpilco.costs.Cost` of the `4`-dim state, values in ``[0, 1]``, with
+        exact ``E[c]`` and ``var[c]`` under a Gaussian state.
+    """
+    from torchpilco.costs import SaturatingCost
+
+    dtype = torch.get_default_dtype()
+    wh = 1.0 / config.height_width**2
+    wq = 1.0 / config.velocity_window**2
+    # (l dq - v*)^2 / b^2 = (dq - v*/l)^2 / (b/l)^2
+    wv = (leg_length / config.velocity_width) ** 2
+    w_target = config.target_speed / leg_length
+
+    def sat(target, weight, dims):
+        return SaturatingCost(
+            torch.tensor(target, dtype=dtype), torch.tensor(weight, dtype=dtype), dims=dims
+        )
+
+    if config.coordinates == "stance_swing":
+        c_h = sat([0.0], [wh], [0])
+        c_v = sat([0.0, w_target], [wq, wv], [0, 2])
+    else:
+        # (1 - e_l)(1 - e_r) = (1 - e_l) + (1 - e_r) - (1 - e_l e_r)
+        c_h = sat([0.0], [wh], [0]) + sat([0.0], [wh], [1]) - sat([0.0, 0.0], [wh, wh], [0, 1])
+        c_v = (
+            sat([0.0, w_target], [wq, wv], [0, 2])
+            + sat([0.0, w_target], [wq, wv], [1, 3])
+            - sat([0.0, 0.0, w_target, w_target], [wq, wq, wv, wv], [0, 1, 2, 3])
+        )
+    if config.cost == "height":
+        return 1.0 * c_h
+    w = float(config.velocity_weight)
+    return (1.0 / (1.0 + w)) * c_h + (w / (1.0 + w)) * c_v
+
+
+def make_policy(config: CompassGaitConfig):
+    """The policy: ``num_basis`` RBF bases on the raw state, 20 N m, standard-normal init.
+
+    ``policy="rbf"``: :class:`~torchpilco.policies.RBFPolicy` (the paper's network);
+    ``policy="mirror_rbf"``: :class:`MirrorRBFPolicy` (left/right coordinates only).
+    """
+    from torchpilco.policies import RBFPolicy
+
+    g = torch.Generator().manual_seed(int(config.seed))
+    kind = config.policy
+    if kind == "auto":
+        kind = "mirror_rbf" if config.coordinates == "left_right" else "rbf"
+    if kind == "mirror_rbf":
+        return MirrorRBFPolicy(config.num_basis, 20.0, generator=g).to(torch.float64)
+    return RBFPolicy(4, 1, config.num_basis, 20.0, generator=g).to(torch.float64)
+
+
+def _mirror_learner_class():
+    from torchpilco.pilco import PILCO
+
+    class MirrorDataPILCO(PILCO):
+        """PILCO whose GP also sees every transition mirrored (legs swapped, torque negated).
+
+        ``(x, u, Delta) -> (P x, -u, P Delta)`` is exact for the symmetric walker in
+        left/right coordinates; it doubles the GP's training set, not the interaction
+        time (``data_seconds`` counts the real transitions only).
+        """
+
+        def dataset(self):
+            X, Y = super().dataset()
+            idx = list(MIRROR)
+            Xm = torch.cat([X[:, idx], -X[:, 4:5]], -1)
+            return torch.cat([X, Xm]), torch.cat([Y, Y[:, idx]])
+
+    return MirrorDataPILCO
+
+
+def make_learner(config: CompassGaitConfig):
+    """The :class:`~torchpilco.PILCO` learner of a config (env, policy, cost, propagator)."""
+    from torchpilco.distributions import Gaussian
+    from torchpilco.models.gp_dynamics import FitConfig
+    from torchpilco.pilco import PILCO, PILCOConfig
+
+    cfg = config.effective()
+    cfg.validate()
+    dtype = torch.float64
+    env = make_env(cfg)
+    x0 = Gaussian(
+        torch.tensor(cfg.initial_mean, dtype=dtype), cfg.initial_var * torch.eye(4, dtype=dtype)
+    )
+    pcfg = PILCOConfig(
+        seed=cfg.seed,
+        dt=cfg.dt,
+        initial_rollouts=cfg.initial_random_rollouts,
+        initial_rollout_steps=max(1, int(round(cfg.initial_random_seconds / cfg.dt))),
+        optimizer=cfg.optimizer,
+        policy_iterations=cfg.policy_iterations,
+        policy_max_evals=cfg.policy_max_evals,
+        restarts=cfg.restarts,
+        restart_noise=cfg.restart_noise,
+        fit=FitConfig(max_iter=cfg.fit_max_iter),
+        progress=cfg.progress,
+        info_state_key=None,
+    )
+    mirror = cfg.mirror_data and cfg.coordinates == "left_right"
+    cls = _mirror_learner_class() if mirror else PILCO
+    return cls(
+        env,
+        make_policy(cfg),
+        make_cost(cfg, env.params.l).to(dtype),
+        _make_propagator(cfg),
+        horizon=cfg.horizon,
+        initial_state=x0,
+        config=pcfg,
+    )
+
+
+# ----------------------------------------------------------------------------------------
+# evaluation
+# ----------------------------------------------------------------------------------------
+def reference_controller(state_stance_swing: np.ndarray) -> float:
+    """A hand-made uphill walker (found by a cross-entropy search over its 5 numbers).
+
+    While the stance leg is more than 0.26 rad behind the vertical, push the swing leg
+    forward with 12.5 N m; after that, a PD law holds the swing leg 0.41 rad ahead:
+    ``u = clip(130.2 (-0.41 - th_sw) - 5.57 dth_sw, -20, 20)``. With the torque on the
+    swing leg through heel strikes it walks 17 steps and 3.1-3.5 m up the slope in 10 s
+    from 9 of the 10 test starts (seeds 10000-10009) drawn from ``p(x_0)``: the issue's
+    success is possible from :data:`INITIAL_MEAN`.
+
+    Args:
+        state_stance_swing: `4` ``[th_st, th_sw, dth_st, dth_sw]``.
+
+    Returns:
+        The hip torque on the swing leg (N m).
+    """
+    th_st, th_sw, _, d_sw = (float(v) for v in state_stance_swing)
+    if th_st < -0.2612:
+        return -12.4644
+    return float(np.clip(130.192 * (-0.4099 - th_sw) - 5.5706 * d_sw, -20.0, 20.0))
+
+
+def _policy_fn(learner) -> Callable[[np.ndarray], np.ndarray]:
+    return lambda obs: learner._policy_action(obs)
+
+
+def walk(
+    env,
+    policy: Callable[[np.ndarray], Any] | None,
+    seconds: float,
+    *,
+    seed: int | None = None,
+    options: dict[str, Any] | None = None,
+    swing_torque: Callable[[np.ndarray], float] | None = None,
+) -> dict[str, Any]:
+    """One walk of ``seconds`` simulated time (stops at a fall).
+
+    Args:
+        env: an environment of :func:`make_env`.
+        policy: ``observation -> torque`` in the env's coordinates (None: zero torque).
+        seconds: simulated time.
+        seed: reset seed (the start is drawn from the env's initial distribution).
+        options: reset options (e.g. an exact start).
+        swing_torque: instead of ``policy``, a torque on the swing leg as a function of
+            the stance/swing state (e.g. :func:`reference_controller`).
+
+    Returns:
+        The arrays of :func:`walkers.compass_gait.collect_rollout` (``times``, ``states``,
+        ``states_stance_swing``, ``stance``, ``stance_foot``, ``stance_foot_s``, ``steps``,
+        ``actions``, ``rewards``) plus ``distance`` (m up the slope), ``num_steps`` (heel
+        strikes), ``fell``, ``fall`` (reason), ``final_hip_velocity`` (m/s along the
+        slope) and ``time`` (s walked).
+    """
+    obs, info = env.reset(seed=seed, options=options)
+    keys = ("time", "state_stance_swing", "stance", "stance_foot", "stance_foot_s", "steps")
+    rec: dict[str, list[Any]] = {k: [info[k]] for k in keys}
+    states, actions, rewards = [np.asarray(obs, dtype=np.float64)], [], []
+    for _ in range(max(1, int(round(seconds / env.dt)))):
+        if swing_torque is not None:
+            u = float(swing_torque(np.asarray(info["state_stance_swing"])))
+            if env.coordinates == "left_right" and info["stance"] == "right":
+                u = -u  # +u is on the right leg in left/right coordinates
+            a = np.array([u])
+        elif policy is None:
+            a = np.zeros(1)
+        else:
+            a = np.asarray(policy(obs), dtype=np.float64).reshape(1)
+        obs, r, terminated, truncated, info = env.step(a)
+        states.append(np.asarray(obs, dtype=np.float64))
+        actions.append(a)
+        rewards.append(r)
+        for k in keys:
+            rec[k].append(info[k])
+        if terminated or truncated:
+            break
+    return {
+        "times": np.array(rec["time"]),
+        "states": np.array(states),
+        "states_stance_swing": np.array(rec["state_stance_swing"]),
+        "stance": np.array(rec["stance"]),
+        "stance_foot": np.array(rec["stance_foot"]),
+        "stance_foot_s": np.array(rec["stance_foot_s"]),
+        "steps": np.array(rec["steps"]),
+        "actions": np.array(actions).reshape(-1, 1),
+        "rewards": np.array(rewards),
+        "distance": float(info["distance"]),
+        "num_steps": int(info["steps"]),
+        "fall": str(info["fall"]),
+        "fell": bool(info["fall"]),
+        "final_hip_velocity": float(info["hip_velocity_slope"][0]),
+        "time": float(info["time"]),
+    }
+
+
+def trajectory_cost(cost, states: np.ndarray, horizon: int) -> float:
+    """Cost per time step of a trajectory over ``horizon + 1`` states.
+
+    A walker that fell before the end pays the maximal cost 1 for every missing step
+    (it lies on the ground).
+
+    Args:
+        cost: the immediate cost.
+        states: `(T'+1) x 4` states (``T' <= horizon``).
+        horizon: ``T``.
+
+    Returns:
+        ``1/(T+1) sum_t c(x_t)``.
+    """
+    x = torch.as_tensor(np.asarray(states[: horizon + 1]), dtype=torch.float64)
+    with torch.no_grad():
+        c = cost(x).detach().cpu().numpy()
+    missing = horizon + 1 - len(c)
+    return float((c.sum() + max(0, missing)) / (horizon + 1))
+
+
+def evaluate_policy(
+    policy: Callable[[np.ndarray], Any] | None,
+    config: CompassGaitConfig,
+    cost=None,
+    *,
+    swing_torque: Callable[[np.ndarray], float] | None = None,
+) -> dict[str, Any]:
+    """The success test: ``test_starts`` walks of ``test_seconds`` from ``p(x_0)``.
+
+    Args:
+        policy: ``observation -> torque`` in the config's coordinates.
+        config: the configuration (its ``effective()`` settings are used).
+        cost: the immediate cost for the expected trajectory cost (default
+            :func:`make_cost`).
+        swing_torque: a stance/swing torque law instead of ``policy``.
+
+    Returns:
+        A dict with per-start lists ``distance``, ``steps``, ``fell``, ``fall``,
+        ``final_hip_velocity``, ``success``, the counts ``successes`` and ``solved``, and
+        ``trajectory_cost``: the mean over the starts of the cost per time step over the
+        learning horizon (a Monte Carlo estimate of the expected trajectory cost, Fig. 5).
+    """
+    cfg = config.effective()
+    env = make_env(cfg)
+    cost = make_cost(cfg, env.params.l) if cost is None else cost
+    out: dict[str, list[Any]] = {
+        k: []
+        for k in ("distance", "steps", "fell", "fall", "final_hip_velocity", "success", "cost")
+    }
+    for i in range(cfg.test_starts):
+        w = walk(env, policy, cfg.test_seconds, seed=cfg.test_seed + i, swing_torque=swing_torque)
+        ok = (
+            not w["fell"]
+            and w["num_steps"] >= cfg.success_steps
+            and w["distance"] >= cfg.success_distance
+        )
+        out["distance"].append(w["distance"])
+        out["steps"].append(w["num_steps"])
+        out["fell"].append(w["fell"])
+        out["fall"].append(w["fall"])
+        out["final_hip_velocity"].append(w["final_hip_velocity"])
+        out["success"].append(bool(ok))
+        out["cost"].append(trajectory_cost(cost, w["states"], cfg.horizon))
+    env.close()
+    n_ok = int(sum(out["success"]))
+    return {
+        **out,
+        "successes": n_ok,
+        "solved": n_ok >= cfg.success_min,
+        "trajectory_cost": float(np.mean(out["cost"])),
+    }
+
+
+# ----------------------------------------------------------------------------------------
+# figures and recording
+# ----------------------------------------------------------------------------------------
+def _figure(width: float = 6.0, height: float = 4.0):
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(width, height), dpi=100)
+    FigureCanvasAgg(fig)
+    return fig
+
+
+def plot_learning_curve(curves: Sequence[dict[str, Any]], path: str, title: str = "") -> str:
+    """Fig. 5: expected trajectory cost per time step against seconds of data.
+
+    Args:
+        curves: one dict per seed with ``data_seconds`` (`K`) and ``cost`` (`K`), the
+            expected trajectory cost per time step of the policy learned from that much
+            data (the first point, 0 s, is the random initial policy), and optionally
+            ``predicted`` (`K`).
+        path: the PNG to write.
+        title: the figure's title.
+
+    Returns:
+        ``path``. With several seeds the curve is the mean over seeds, with twice the
+        standard error of the mean, on a common grid of the seconds of data (each
+        seed's curve is held constant after its last point).
+    """
+    fig = _figure()
+    ax = fig.add_subplot(1, 1, 1)
+    curves = [c for c in curves if len(c.get("data_seconds", [])) > 0]
+    if len(curves) == 1:
+        c = curves[0]
+        ax.plot(c["data_seconds"], c["cost"], "o-", color="C0", label="true system (10 starts)")
+        if c.get("predicted") is not None:
+            ax.plot(
+                c["data_seconds"][1:]
+                if len(c["predicted"]) < len(c["cost"])
+                else c["data_seconds"],
+                c["predicted"],
+                "s--",
+                color="C1",
+                label="predicted by the model",
+            )
+    elif curves:
+        grid = np.unique(np.concatenate([np.asarray(c["data_seconds"]) for c in curves]))
+        vals = np.stack(
+            [
+                np.interp(grid, c["data_seconds"], c["cost"], right=c["cost"][-1])
+                if len(c["cost"]) > 1
+                else np.full(grid.shape, c["cost"][0])
+                for c in curves
+            ]
+        )
+        mean = vals.mean(0)
+        se = vals.std(0, ddof=1) / math.sqrt(len(curves))
+        ax.fill_between(grid, mean - 2 * se, mean + 2 * se, color="C0", alpha=0.25, lw=0)
+        ax.plot(grid, mean, "-", color="C0", label=f"mean of {len(curves)} seeds, +-2 SE")
+    ax.set_xlabel("total experience (s of data)")
+    ax.set_ylabel("expected trajectory cost per time step")
+    ax.set_ylim(bottom=0.0)
+    ax.grid(alpha=0.3)
+    ax.legend(loc="upper right")
+    if title:
+        ax.set_title(title)
+    fig.tight_layout()
+    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+    fig.savefig(path)
+    return path
+
+
+def gait_strip(
+    policy: Callable[[np.ndarray], Any] | None,
+    config: CompassGaitConfig,
+    path: str | None = None,
+    *,
+    seconds: float | None = None,
+    frames: int | None = None,
+    swing_torque: Callable[[np.ndarray], float] | None = None,
+) -> tuple[np.ndarray, dict[str, Any]]:
+    """A PNG strip of a walk from the initial mean (left leg blue, right leg red).
+
+    Args:
+        policy: ``observation -> torque``.
+        config: the configuration.
+        path: the PNG to write (None: do not write).
+        seconds: length of the walk (default ``test_seconds``).
+        frames: number of frames (default ``strip_frames``), equally spaced in time.
+        swing_torque: a stance/swing torque law instead of ``policy``.
+
+    Returns:
+        ``(image, walk)``: the `H x W x 3` uint8 strip and the :func:`walk` dict.
+    """
+    from walkers.rendering import render_strip
+
+    cfg = config.effective()
+    env = make_env(cfg)
+    w = walk(
+        env,
+        policy,
+        cfg.test_seconds if seconds is None else seconds,
+        options={"state": np.asarray(cfg.initial_mean, dtype=np.float64), "stance": "left"},
+        swing_torque=swing_torque,
+    )
+    k = cfg.strip_frames if frames is None else frames
+    idx = np.unique(np.linspace(0, len(w["times"]) - 1, max(1, k)).round().astype(int))
+    img = render_strip(w, env.params, idx, width=240, height=200)
+    env.close()
+    if path is not None:
+        import matplotlib.image as mpimg
+
+        os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+        mpimg.imsave(path, img)
+    return img, w
+
+
+def _replay(learner, episode) -> dict[str, Any]:
+    """Re-simulate an episode (same reset seed, same torques) for its geometry."""
+    actions = episode.actions.detach().cpu().numpy()
+    it = iter(actions)
+    return walk(learner.env, lambda obs: next(it), len(actions) * learner.dt, seed=episode.seed)
+
+
+def _log_walker(rec, learner, iteration: int, config: CompassGaitConfig) -> None:
+    """The walker's geometry of one iteration's trial into the recording."""
+    from walkers.rendering import log_compass_gait_rollout
+
+    trial = [e for e in learner.episodes if not e.random]
+    if iteration - 1 >= len(trial):
+        return
+    ro = _replay(learner, trial[iteration - 1])
+    log_compass_gait_rollout(
+        rec,
+        ro["states"],
+        ro["stance"],
+        ro["times"],
+        params=learner.env.unwrapped.params,
+        coordinates=config.coordinates,
+        stance_foot_s=ro["stance_foot_s"],
+        actions=ro["actions"],
+        entity=f"iterations/{iteration:03d}/walker",
+    )
+
+
+# ----------------------------------------------------------------------------------------
+# one run
+# ----------------------------------------------------------------------------------------
+def _curve_from_records(records: list[dict[str, Any]], initial: dict[str, Any]) -> dict[str, Any]:
+    return {
+        "data_seconds": [0.0] + [r["data_seconds"] for r in records],
+        "cost": [initial["trajectory_cost"]] + [r["test"]["trajectory_cost"] for r in records],
+        "predicted": [r["predicted_cost"] for r in records],
+        "successes": [initial["successes"]] + [r["test"]["successes"] for r in records],
+    }
+
+
+def run(config: CompassGaitConfig) -> ExperimentResult | StudyResult:
+    """Learn to walk up the slope with PILCO (or run a study if ``config.seeds`` is set).
+
+    Writes into ``config.out``: the checkpoint and ``learning_curve.json`` (after every
+    iteration), ``summary.json``, ``learning_curve.png``, ``gait.png`` and the Rerun
+    recording (``recording``).
+
+    Returns:
+        The :class:`~torchpilco.experiments.ExperimentResult`; ``solved`` is the success
+        test of the module docstring, ``solved_at_seconds`` the total seconds of data
+        (the successful trial included) at the first success. With ``config.seeds`` the
+        :class:`StudyResult` of :func:`run_study`.
+    """
+    if config.seeds:
+        return run_study(config, parse_seeds(config.seeds), config.backend, config.workers)
+    config.validate()
+    cfg = config.effective()
+    torch.set_num_threads(max(1, int(cfg.torch_threads)))
+    torch.set_default_dtype(torch.float64)
+    t_start = time.perf_counter()
+    from torchpilco.logging.rerun import open_recording
+    from torchpilco.pilco import CHECKPOINT_FILE
+
+    learner = make_learner(cfg)
+    os.makedirs(cfg.out, exist_ok=True)
+    # 1. resume: load the checkpoint before the recording is written
+    if cfg.resume and os.path.exists(os.path.join(cfg.out, CHECKPOINT_FILE)):
+        learner.resume(cfg.out)
+    # 2. the random initial policy's test result (Fig. 5's point at 0 s of data)
+    initial_path = os.path.join(cfg.out, "initial_test.json")
+    if cfg.resume and os.path.exists(initial_path):
+        import json
+
+        with open(initial_path) as f:
+            initial = json.load(f)
+    else:
+        initial = evaluate_policy(_policy_fn(learner), cfg, learner.cost)
+        write_json(initial_path, initial)
+    path = recording_path(cfg.out, cfg.recording)
+    rec = open_recording(path, app_id="torchpilco_compass_gait") if path is not None else None
+    if rec is not None:
+        for r in learner.records:
+            _log_walker(rec, learner, r["iteration"], cfg)
+
+    def after(lrn, record) -> bool:
+        test = evaluate_policy(_policy_fn(lrn), cfg, lrn.cost)
+        record["test"] = test
+        record["solved"] = bool(test["solved"])
+        record["test_mean_return"] = float(np.mean(test["distance"]))
+        logger.info(
+            "iteration %d: %.1f s of data; test: %d/%d successes, distance %.2f m (mean), "
+            "%.1f steps (mean), cost %.3f",
+            record["iteration"],
+            record["data_seconds_after"],
+            test["successes"],
+            len(test["success"]),
+            float(np.mean(test["distance"])),
+            float(np.mean(test["steps"])),
+            test["trajectory_cost"],
+        )
+        if rec is not None:
+            _log_walker(rec, lrn, record["iteration"], cfg)
+        return cfg.stop_when_solved and record["solved"]
+
+    already_solved = any(r.get("solved") for r in learner.records)
+    if not (cfg.stop_when_solved and already_solved):
+        learner.learn(
+            cfg.iterations,
+            checkpoint_dir=cfg.out,
+            recording=rec,
+            resume=False,
+            state_names=STATE_NAMES[cfg.coordinates],
+            callback=after,
+        )
+    if rec is not None:
+        rec.flush()
+    # 3. figures and summary
+    curve = _curve_from_records(learner.records, initial)
+    plot_learning_curve([curve], os.path.join(cfg.out, "learning_curve.png"), title=_title(cfg))
+    _, final_walk = gait_strip(_policy_fn(learner), cfg, os.path.join(cfg.out, "gait.png"))
+    result = _summarize(cfg, learner, initial, curve, final_walk, time.perf_counter() - t_start)
+    return result
+
+
+def _title(cfg: CompassGaitConfig) -> str:
+    return f"compass gait, {cfg.propagator}, {cfg.coordinates}, cost {cfg.cost}"
+
+
+def _summarize(cfg, learner, initial, curve, final_walk, seconds) -> ExperimentResult:
+    records = learner.records
+    solved = [r for r in records if r.get("solved")]
+    solved_at = solved[0]["data_seconds_after"] if solved else math.nan
+    last_test = records[-1]["test"] if records else initial
+    summary = {
+        "task": "compass-gait",
+        "config": dataclasses.asdict(cfg),
+        "solved": bool(solved),
+        "solved_at_seconds": solved_at,
+        "solved_at_iteration": solved[0]["iteration"] if solved else None,
+        "solved_model_seconds": solved[0]["data_seconds"] if solved else math.nan,
+        "iterations": learner.iteration,
+        "data_seconds": learner.data_seconds,
+        "wall_seconds": seconds,
+        "seconds_per_iteration": float(np.mean([r["seconds"] for r in records]))
+        if records
+        else math.nan,
+        "learning_curve": curve,
+        "final_test": {k: v for k, v in last_test.items()},
+        "final_walk": {
+            "distance": final_walk["distance"],
+            "steps": final_walk["num_steps"],
+            "fall": final_walk["fall"],
+            "final_hip_velocity": final_walk["final_hip_velocity"],
+            "time": final_walk["time"],
+        },
+        "crashed": [bool(r["crashed"]) for r in records],
+        "policy_parameters": int(learner.policy.num_parameters),
+    }
+    write_json(os.path.join(cfg.out, "summary.json"), summary)
+    return ExperimentResult(learner, records, bool(solved), solved_at, summary)
+
+
+# ----------------------------------------------------------------------------------------
+# studies over seeds
+# ----------------------------------------------------------------------------------------
+def _run_seed(config_dict: dict[str, Any]) -> dict[str, Any]:
+    """Worker: one seed's run from a plain-dict config; returns its summary."""
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s: %(message)s")
+    cfg = CompassGaitConfig(**{**config_dict, "initial_mean": tuple(config_dict["initial_mean"])})
+    return run(cfg).summary
+
+
+@dataclass
+class StudyResult:
+    """What :func:`run_study` returns.
+
+    Attributes:
+        summaries: one :func:`run` summary per seed (in the order of ``seeds``).
+        summary: the study's summary (also in ``<out>/study.json``).
+    """
+
+    summaries: list[dict[str, Any]]
+    summary: dict[str, Any]
+
+
+def run_study(
+    config: CompassGaitConfig,
+    seeds: Sequence[int] | str,
+    backend: str = "local",
+    workers: int = 2,
+) -> StudyResult:
+    """Run the experiment for several seeds in parallel; draw Fig. 5 over all of them.
+
+    Each seed runs :func:`run` with ``out = <config.out>/seed_<s>`` (its own checkpoint,
+    recording, figures and summary); ``resume`` applies to every seed.
+
+    Args:
+        config: the configuration (its ``seed`` and ``seeds`` are ignored).
+        seeds: the seeds (or a string such as ``"0-9"``).
+        backend: ``"local"`` (a ``ProcessPoolExecutor`` of ``workers`` processes) or
+            ``"ray"`` (one Ray task per seed; connects to a running cluster, or starts a
+            local one with ``workers`` CPUs if Ray is not initialised).
+        workers: parallel seeds.
+
+    Returns:
+        A :class:`StudyResult`; writes ``study.json`` and ``learning_curve.png`` (mean
+        over the seeds with twice the standard error) into ``config.out``.
+    """
+    seeds = parse_seeds(seeds)
+    if backend not in ("local", "ray"):
+        raise ValueError(f"backend must be 'local' or 'ray', got {backend!r}")
+    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+        raise ValueError(f"workers must be a positive int, got {workers!r}")
+    base = dataclasses.replace(config, seeds="")
+    base.validate()
+    t0 = time.perf_counter()
+    jobs = []
+    for s in seeds:
+        out = os.path.join(config.out, f"seed_{s}")
+        rec = config.recording
+        if rec not in (None, "", "auto") and rec.strip().lower() not in ("none", "off"):
+            root, ext = os.path.splitext(rec)
+            rec = f"{root}_seed_{s}{ext or '.rrd'}"
+        jobs.append(dataclasses.asdict(dataclasses.replace(base, seed=s, out=out, recording=rec)))
+    # 1. run the seeds
+    if backend == "ray":
+        summaries = _run_ray(jobs, workers)
+    elif workers == 1 or len(jobs) == 1:
+        summaries = [_run_seed(j) for j in jobs]
+    else:
+        import multiprocessing as mp
+        from concurrent.futures import ProcessPoolExecutor
+
+        ctx = mp.get_context("spawn")
+        with ProcessPoolExecutor(max_workers=min(workers, len(jobs)), mp_context=ctx) as pool:
+            summaries = list(pool.map(_run_seed, jobs))
+    # 2. the study's figure and summary
+    curves = [s["learning_curve"] for s in summaries]
+    plot_learning_curve(
+        curves,
+        os.path.join(config.out, "learning_curve.png"),
+        title=_title(base.effective()) + f", {len(seeds)} seeds",
+    )
+    per_seed = [
+        {
+            "seed": s,
+            "solved": sm["solved"],
+            "solved_at_seconds": sm["solved_at_seconds"],
+            "solved_at_iteration": sm["solved_at_iteration"],
+            "iterations": sm["iterations"],
+            "data_seconds": sm["data_seconds"],
+            "wall_seconds": sm["wall_seconds"],
+            "final_successes": sm["final_test"]["successes"],
+            "final_mean_distance": float(np.mean(sm["final_test"]["distance"])),
+            "final_mean_steps": float(np.mean(sm["final_test"]["steps"])),
+        }
+        for s, sm in zip(seeds, summaries, strict=True)
+    ]
+    at = [p["solved_at_seconds"] for p in per_seed if p["solved"]]
+    summary = {
+        "task": "compass-gait-study",
+        "seeds": seeds,
+        "backend": backend,
+        "workers": workers,
+        "solved": bool(at) and len(at) == len(seeds),
+        "success_rate": len(at) / len(seeds),
+        "solved_at_seconds": float(np.median(at)) if at else math.nan,
+        "median_seconds_at_success": float(np.median(at)) if at else math.nan,
+        "max_seconds_at_success": float(np.max(at)) if at else math.nan,
+        "iterations": int(max(p["iterations"] for p in per_seed)),
+        "data_seconds": float(np.median([p["data_seconds"] for p in per_seed])),
+        "wall_seconds": time.perf_counter() - t0,
+        "per_seed": per_seed,
+        "learning_curves": curves,
+        "config": dataclasses.asdict(base),
+    }
+    write_json(os.path.join(config.out, "study.json"), summary)
+    return StudyResult(summaries, summary)
+
+
+def _run_ray(jobs: list[dict[str, Any]], workers: int) -> list[dict[str, Any]]:
+    try:
+        import ray
+    except ImportError as err:
+        raise ImportError(
+            "the Ray backend needs Ray: pip install torchpilco[ray] (or pip install ray)"
+        ) from err
+    if not ray.is_initialized():
+        address = os.environ.get("RAY_ADDRESS")
+        if address:
+            ray.init(address=address)
+        else:
+            ray.init(num_cpus=workers, include_dashboard=False)
+    task = ray.remote(num_cpus=1)(_run_seed)
+    return ray.get([task.remote(j) for j in jobs])
+
+
+# ----------------------------------------------------------------------------------------
+# command-line glue
+# ----------------------------------------------------------------------------------------
+def main(argv: Sequence[str] | None = None) -> int:
+    """``python -m torchpilco.experiments.compass_gait [--seeds 0-9 --backend ray ...]``.
+
+    The generic ``torchpilco compass-gait`` flags (``--seed``, ``--iterations``,
+    ``--out``, ``--propagator``, ``--recording``, ``--resume``, ``--set key=value``) plus
+    ``--seeds``, ``--backend`` and ``--workers`` for a study.
+
+    Returns:
+        The exit status.
+    """
+    import argparse
+
+    from torchpilco.cli import build_config
+
+    p = argparse.ArgumentParser(prog="torchpilco compass-gait", description=__doc__.split("\n")[0])
+    p.add_argument("--seed", type=int)
+    p.add_argument("--seeds", help="a study: seeds as 0-9 or 0,3,5")
+    p.add_argument("--backend", choices=("local", "ray"))
+    p.add_argument("--workers", type=int)
+    p.add_argument("--iterations", type=int)
+    p.add_argument("--out")
+    p.add_argument("--recording")
+    p.add_argument("--propagator", choices=("moment_matching", "particles", "linearization"))
+    p.add_argument("--resume", action="store_true")
+    p.add_argument("--smoke", action="store_true")
+    p.add_argument("--no-progress", action="store_true")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
+    args = p.parse_args(argv)
+    overrides = dict(kv.split("=", 1) for kv in args.overrides)
+    for key in ("seed", "seeds", "backend", "workers", "iterations", "out", "recording",
+                "propagator"):  # fmt: skip
+        value = getattr(args, key)
+        if value is not None:
+            overrides[key] = str(value)
+    for key, flag in (("resume", args.resume), ("smoke", args.smoke)):
+        if flag:
+            overrides[key] = "true"
+    if args.no_progress:
+        overrides["progress"] = "false"
+    config = build_config(CompassGaitConfig, overrides)
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s: %(message)s")
+    result = run(config)
+    s = result.summary
+    print(" ".join(f"{k}={s.get(k)}" for k in ("task", "solved", "solved_at_seconds", "iterations",
+                                               "data_seconds")))  # fmt: skip
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    import sys
+
+    sys.exit(main())
