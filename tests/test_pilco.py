@@ -109,6 +109,36 @@ def test_optimizer_options(optimizer):
         assert learner.objective().item() == pytest.approx(summary["objective_after"], rel=1e-10)
 
 
+def test_stalled_policy_is_reinitialised(caplog):
+    """A policy whose bases lie far from every state has no gradient (L-BFGS stops after one
+    evaluation); the learner re-initialises it from p(x_0) and optimises again."""
+    from torchpilco.policies import RBFPolicy
+
+    learner = make_learner()
+    policy = RBFPolicy(1, 1, 5, max_action=1.0, generator=torch.Generator().manual_seed(0))
+    with torch.no_grad():
+        policy.centres.fill_(100.0)  # exp(-0.5 * 100^2) = 0 at every state near [0, 1]
+        policy.log_lengthscales.fill_(0.0)
+    learner.policy = policy
+    learner.initial_data()
+    learner.fit_model()
+    with caplog.at_level("INFO", logger="torchpilco.pilco"):
+        summary = learner.optimize_policy()
+    assert 1 <= summary["stalled"] <= learner.config.stall_restarts
+    assert "policy gradient vanished" in caplog.text
+    assert summary["objective_after"] < summary["objective_before"] - 0.05
+    assert policy.centres.abs().max() < 10  # re-initialised near the states
+    # switched off, the stalled policy stays where it was
+    learner2 = make_learner(stall_restarts=0)
+    learner2.policy = RBFPolicy(1, 1, 5, max_action=1.0)
+    with torch.no_grad():
+        learner2.policy.centres.fill_(100.0)
+    learner2.initial_data()
+    learner2.fit_model()
+    summary2 = learner2.optimize_policy()
+    assert summary2["stalled"] == 0 and summary2["evaluations"] == 1
+
+
 def test_particles_propagator_runs():
     learner = make_learner(tp.ParticleSampling(num_particles=50, seed=1))
     records = learner.learn(1)

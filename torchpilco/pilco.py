@@ -100,6 +100,12 @@ class PILCOConfig:
         crash_retries: after a numerical failure of the optimisation, continue this
             many times from the best point so far with a fresh optimiser (half the
             step each time) while evaluations are left.
+        stall_restarts: when the policy gradient vanishes at the start of an
+            optimisation (L-BFGS stops after one evaluation: a policy whose bases lie
+            far from every state it is applied in outputs ~0 there and has no
+            gradient), re-initialise the policy up to this many times (``restart_init``,
+            or every parameter perturbed by ``restart_noise``) and optimise again; the
+            record's ``stalled`` counts them.
         fit: GP fitting settings (:class:`~torchpilco.models.FitConfig`).
         refit_from_scratch: re-initialise the GP hyper-parameters before each fit
             (PILCO's default is to start from the previous ones).
@@ -121,6 +127,7 @@ class PILCOConfig:
     restarts: int = 0
     restart_noise: float = 0.1
     crash_retries: int = 2
+    stall_restarts: int = 3
     fit: FitConfig = field(default_factory=FitConfig)
     refit_from_scratch: bool = False
     progress: bool = True
@@ -504,6 +511,29 @@ class PILCO:
             return cfg.policy_iterations
         return cfg.policy_max_evals or int(cfg.policy_iterations * 1.25)
 
+    def _reinitialize_policy(self, params: list[Tensor], fresh: bool = False) -> None:
+        """A restart's starting point.
+
+        ``restart_init(policy, generator)`` if given; else, for a ``fresh`` start of a
+        policy with ``init_from_states`` (RBF networks), centres drawn from the policy's
+        view of ``p(x_0)``; else every parameter perturbed by ``restart_noise``.
+        """
+        g = torch.Generator().manual_seed(int(self.rng.integers(2**63 - 1)))
+        if self.restart_init is not None:
+            self.restart_init(self.policy, g)
+            return
+        init = getattr(self.policy, "init_from_states", None)
+        if fresh and callable(init):
+            z0 = self.initial_state if self.augment is None else self.augment(self.initial_state)
+            if self.policy_dims is not None:
+                z0 = z0.marginal(self.policy_dims)
+            with torch.no_grad():
+                init(z0, generator=g)
+            return
+        with torch.no_grad():
+            for p in params:
+                p.add_(self.config.restart_noise * torch.randn(p.shape, generator=g, dtype=p.dtype))
+
     def _optimize_once(self, pbar) -> dict[str, Any]:
         """One optimisation run from the current parameters; keeps its best point.
 
@@ -588,14 +618,25 @@ class PILCO:
         params = _policy_params(self.policy)
         runs = [self._optimize_once(pbar)]
         best_value, best_params = runs[0]["best"], _snapshot(params)
+        # 1. a stalled start (no gradient): re-initialise and optimise again
+        stalled = 0
+        while runs[-1]["evals"] <= 1 and not runs[-1]["crashed"] and stalled < cfg.stall_restarts:
+            stalled += 1
+            logger.info(
+                "iteration %d: the policy gradient vanished at the start (J = %.5f); "
+                "re-initialising the policy (%d of %d)",
+                self.iteration + 1,
+                runs[-1]["best"],
+                stalled,
+                cfg.stall_restarts,
+            )
+            self._reinitialize_policy(params, fresh=True)
+            runs.append(self._optimize_once(pbar))
+            if runs[-1]["best"] < best_value:
+                best_value, best_params = runs[-1]["best"], _snapshot(params)
+        # 2. the configured restarts
         for r in range(cfg.restarts):
-            g = torch.Generator().manual_seed(int(self.rng.integers(2**63 - 1)))
-            if self.restart_init is not None:
-                self.restart_init(self.policy, g)
-            else:
-                with torch.no_grad():
-                    for p in params:
-                        p.add_(cfg.restart_noise * torch.randn(p.shape, generator=g, dtype=p.dtype))
+            self._reinitialize_policy(params)
             info = self._optimize_once(pbar)
             runs.append(info)
             logger.info("restart %d: J = %.5f", r + 1, info["best"])
@@ -614,6 +655,7 @@ class PILCO:
                 best_value,
             )
         return {
+            "stalled": stalled,
             "objective_before": runs[0]["start"],
             "objective_after": best_value,
             "evaluations": sum(r["evals"] for r in runs),
@@ -665,6 +707,7 @@ class PILCO:
             "evaluations": opt["evaluations"],
             "crashed": opt["crashed"],
             "crashes": opt["crashes"],
+            "stalled": opt["stalled"],
             "message": opt["message"] or pred["message"],
             "fit_seconds": fit_seconds,
             "optimize_seconds": opt["seconds"],

@@ -1160,7 +1160,7 @@ def run_study(
     plot_learning_curve(
         curves,
         os.path.join(config.out, "learning_curve.png"),
-        title=_title(base.effective()) + f", {len(seeds)} seeds",
+        title=_title(base.effective()) + f", {len(seeds)} seed{'s' if len(seeds) > 1 else ''}",
     )
     per_seed = [
         {
