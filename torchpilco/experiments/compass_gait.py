@@ -867,7 +867,7 @@ def plot_learning_curve(curves: Sequence[dict[str, Any]], path: str, title: str 
     ax.grid(alpha=0.3)
     ax.legend(loc="upper right")
     if title:
-        ax.set_title(title)
+        ax.set_title(title, fontsize=9)
     fig.tight_layout()
     os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
     fig.savefig(path)
