@@ -75,11 +75,19 @@ def test_paper_mean_falls_backwards():
 # -- the cost -------------------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("coordinates", ["left_right", "stance_swing"])
-@pytest.mark.parametrize("variant", ["height", "height_velocity"])
-def test_cost_expectation_is_exact(coordinates, variant):
+@pytest.mark.parametrize(
+    ("coordinates", "variant", "velocity_term"),
+    [
+        ("left_right", "height", "soft_or"),
+        ("left_right", "height_velocity", "soft_or"),
+        ("left_right", "height_velocity", "stance_weighted"),
+        ("stance_swing", "height", "soft_or"),
+        ("stance_swing", "height_velocity", "soft_or"),
+    ],
+)
+def test_cost_expectation_is_exact(coordinates, variant, velocity_term):
     """E[c] and var[c] under a Gaussian state against Monte Carlo (5 standard errors)."""
-    cfg = CompassGaitConfig(coordinates=coordinates, cost=variant)
+    cfg = CompassGaitConfig(coordinates=coordinates, cost=variant, velocity_term=velocity_term)
     cost = make_cost(cfg)
     g = torch.Generator().manual_seed(1)
     mean = torch.tensor([-0.1, 0.2, 0.8, -1.0])
@@ -100,6 +108,34 @@ def test_cost_expectation_is_exact(coordinates, variant):
     ep = cost.expected(p)
     vals = cost(p.samples)
     assert torch.allclose(ep.mean, vals.mean()) and torch.allclose(ep.var, vals.var())
+
+
+def test_stance_weighted_velocity_term():
+    """The stance-weighted term is the product form it expands from, lies in [0, 1], and
+    gives nothing to a swing leg that swings back past the vertical next to the stance leg."""
+    cfg = CompassGaitConfig(velocity_term="stance_weighted", velocity_weight=1.0)
+    cost = make_cost(cfg)
+    x = torch.randn(2000, 4) * torch.tensor([0.5, 0.5, 2.0, 2.0])
+    ql, qr, dl, dr = x.unbind(-1)
+
+    def g(q, a):
+        return torch.exp(-(q**2) / (2 * a**2))
+
+    c_h = (1 - g(ql, cfg.height_width)) * (1 - g(qr, cfg.height_width))
+    b = cfg.velocity_width
+    r_l = g(ql, cfg.velocity_window) * torch.exp(-((dl - cfg.target_speed) ** 2) / (2 * b**2))
+    r_r = g(qr, cfg.velocity_window) * torch.exp(-((dr - cfg.target_speed) ** 2) / (2 * b**2))
+    s = cfg.stance_width
+    c_v = 1 - r_l * (1 - g(qr, s)) - r_r * (1 - g(ql, s))
+    torch.testing.assert_close(cost(x), 0.5 * (c_h + c_v))
+    assert cost(x).min() >= 0 and cost(x).max() <= 1
+    # both legs vertical, the "swing" one moving at v*: full velocity cost
+    both = torch.tensor([0.0, 0.0, 0.0, cfg.target_speed])
+    assert cost(both).item() == pytest.approx(0.5 * 1.0)
+    soft_or = make_cost(CompassGaitConfig(velocity_weight=1.0))
+    assert soft_or(both).item() == pytest.approx(0.0)
+    with pytest.raises(ValueError, match="velocity_term"):
+        CompassGaitConfig(velocity_term="magic").validate()
 
 
 def test_cost_values_and_shape():

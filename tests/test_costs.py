@@ -7,6 +7,7 @@ import torch
 
 from torchpilco.costs import (
     AugmentedCost,
+    ConstantCost,
     Cost,
     ExpectedCost,
     QuadraticCost,
@@ -123,6 +124,24 @@ def test_sum_cost_exact_cross_terms_mc(x4, samples, name):
     cost = _sum_cases()[name]
     assert isinstance(cost, SumCost) and cost.exact_variance
     assert_cost_matches_samples(cost.expected(x4), cost(samples), name)
+
+
+def test_constant_cost_in_a_sum_mc(x4, samples):
+    """A constant shifts the mean and leaves the (exact) variance alone."""
+    sat = SaturatingCost(target=[0.5, -0.2], weight=[2.0, 1.0], dims=[0, 2])
+    cost = ConstantCost(1.25) - sat
+    assert isinstance(cost, SumCost) and cost.exact_variance
+    ec, es = cost.expected(x4), sat.expected(x4)
+    torch.testing.assert_close(ec.mean, 1.25 - es.mean)
+    torch.testing.assert_close(ec.var, es.var)
+    assert_cost_matches_samples(ec, cost(samples), "1.25 - saturating")
+    # batches and particles
+    batch = Gaussian(torch.zeros(3, 4), torch.eye(4).expand(3, 4, 4))
+    assert ConstantCost(2.0).expected(batch).mean.shape == (3,)
+    p = Particles(x4.sample(100))
+    assert ConstantCost(2.0).expected(p).mean.item() == 2.0
+    with pytest.raises(TypeError, match="finite real"):
+        ConstantCost(float("nan"))
 
 
 def test_sum_with_different_angles_mc(x4):

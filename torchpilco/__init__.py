@@ -2,6 +2,7 @@
 
 from torchpilco.costs import (
     AugmentedCost,
+    ConstantCost,
     Cost,
     ExpectedCost,
     QuadraticCost,
@@ -32,6 +33,7 @@ __all__ = [
     "AngleFeatures",
     "AugmentedCost",
     "ChainFeatures",
+    "ConstantCost",
     "Cost",
     "ExpectedCost",
     "FeatureMap",

@@ -301,6 +301,8 @@ def _terms(c: Cost) -> list[tuple[float, Cost]]:
 
 def _pair_exact(a: Cost, b: Cost) -> bool:
     """Whether :func:`_pair_cov` knows ``cov[a, b]`` exactly."""
+    if isinstance(a, ConstantCost) or isinstance(b, ConstantCost):
+        return True
     if isinstance(a, SumCost):
         return all(_pair_exact(c, b) for c in a.terms)
     if isinstance(b, SumCost):
@@ -314,6 +316,9 @@ def _pair_exact(a: Cost, b: Cost) -> bool:
 
 def _pair_cov(a: Cost, b: Cost, x: Gaussian) -> Tensor | None:
     """``cov[c_a(x), c_b(x)]`` (`...`) for Gaussian ``x``, or None if not known exactly."""
+    # 0. a constant is uncorrelated with everything
+    if isinstance(a, ConstantCost) or isinstance(b, ConstantCost):
+        return torch.zeros(x.mean.shape[:-1], dtype=x.mean.dtype, device=x.mean.device)
     # 1. sums expand linearly
     if isinstance(a, SumCost) or isinstance(b, SumCost):
         covs = []
@@ -367,6 +372,45 @@ def _pair_cov(a: Cost, b: Cost, x: Gaussian) -> Tensor | None:
 # --------------------------------------------------------------------------------------
 # sums and feature maps
 # --------------------------------------------------------------------------------------
+class ConstantCost(Cost):
+    """The constant cost ``c(x) = value`` (``E[c] = value``, ``var[c] = 0``).
+
+    Lets sums of saturating costs carry the constant of an expanded product such as
+    ``1 - r_1 (1 - e_2)``, so that their values keep their meaning.
+
+    Args:
+        value: the constant.
+    """
+
+    value: float
+
+    def __init__(self, value: float) -> None:
+        super().__init__()
+        if (
+            isinstance(value, bool)
+            or not isinstance(value, Real)
+            or not torch.isfinite(torch.tensor(float(value)))
+        ):
+            raise TypeError(f"value must be a finite real number, got {value!r}")
+        self.value = float(value)
+
+    def forward(self, x: Tensor) -> Tensor:
+        """``value`` with shape `...` for states `... x D`."""
+        return torch.full(x.shape[:-1], self.value, dtype=x.dtype, device=x.device)
+
+    def expected(self, x: Gaussian) -> ExpectedCost:
+        """``E[c] = value`` and ``var[c] = 0`` (`...` each)."""
+        _check_gaussian(x)
+        shape, like = x.mean.shape[:-1], x.mean
+        return ExpectedCost(
+            torch.full(shape, self.value, dtype=like.dtype, device=like.device),
+            torch.zeros(shape, dtype=like.dtype, device=like.device),
+        )
+
+    def extra_repr(self) -> str:
+        return f"value={self.value}"
+
+
 class SumCost(Cost):
     """A weighted sum ``c = sum_k a_k c_k`` of costs.
 

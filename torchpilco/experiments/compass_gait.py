@@ -171,6 +171,12 @@ class CompassGaitConfig:
         velocity_width: ``b`` (m/s) of the velocity term.
         target_speed: ``v*`` (m/s), the hip speed the velocity term asks for.
         velocity_weight: ``w_v``.
+        velocity_term: in left/right coordinates, ``"soft_or"`` (either leg near vertical
+            and moving forward at ``v*``) or ``"stance_weighted"`` (leg ``i``'s term
+            counts only while the other leg is away from the vertical, by the factor
+            ``1 - exp(-q_j^2 / (2 a_s^2))``: the swing leg swinging back past the vertical
+            next to the stance leg earns nothing). Ignored in stance/swing coordinates.
+        stance_width: ``a_s`` (rad) of ``"stance_weighted"``.
         optimizer: ``"lbfgs"`` or ``"adam"``.
         policy_iterations: L-BFGS iterations per optimisation.
         policy_max_evals: objective evaluations per optimisation.
@@ -224,6 +230,8 @@ class CompassGaitConfig:
     velocity_width: float = 0.5
     target_speed: float = 1.0
     velocity_weight: float = 1.0
+    velocity_term: str = "soft_or"
+    stance_width: float = 0.3
     optimizer: str = "lbfgs"
     policy_iterations: int = 50
     policy_max_evals: int = 60
@@ -257,6 +265,10 @@ class CompassGaitConfig:
             )
         if self.cost not in _COSTS:
             raise ValueError(f"cost must be one of {_COSTS}, got {self.cost!r}")
+        if self.velocity_term not in ("soft_or", "stance_weighted"):
+            raise ValueError(
+                f"velocity_term must be 'soft_or' or 'stance_weighted', got {self.velocity_term!r}"
+            )
         if self.policy not in ("auto", "rbf", "mirror_rbf"):
             raise ValueError(f"policy must be 'auto', 'rbf' or 'mirror_rbf', got {self.policy!r}")
         if self.coordinates != "left_right" and self.policy == "mirror_rbf":
@@ -276,6 +288,7 @@ class CompassGaitConfig:
             "height_width",
             "velocity_window",
             "velocity_width",
+            "stance_width",
             "test_seconds",
             "max_leg_angle",
         ):
@@ -524,7 +537,7 @@ def make_cost(config: CompassGaitConfig, leg_length: float = 1.0):
         A :class:`~torchpilco.costs.Cost` of the `4`-dim state, values in ``[0, 1]``, with
         exact ``E[c]`` and ``var[c]`` under a Gaussian state.
     """
-    from torchpilco.costs import SaturatingCost
+    from torchpilco.costs import ConstantCost, SaturatingCost
 
     dtype = torch.get_default_dtype()
     wh = 1.0 / config.height_width**2
@@ -544,11 +557,24 @@ def make_cost(config: CompassGaitConfig, leg_length: float = 1.0):
     else:
         # (1 - e_l)(1 - e_r) = (1 - e_l) + (1 - e_r) - (1 - e_l e_r)
         c_h = sat([0.0], [wh], [0]) + sat([0.0], [wh], [1]) - sat([0.0, 0.0], [wh, wh], [0, 1])
-        c_v = (
-            sat([0.0, w_target], [wq, wv], [0, 2])
-            + sat([0.0, w_target], [wq, wv], [1, 3])
-            - sat([0.0, 0.0, w_target, w_target], [wq, wq, wv, wv], [0, 1, 2, 3])
-        )
+        if config.velocity_term == "soft_or":
+            c_v = (
+                sat([0.0, w_target], [wq, wv], [0, 2])
+                + sat([0.0, w_target], [wq, wv], [1, 3])
+                - sat([0.0, 0.0, w_target, w_target], [wq, wq, wv, wv], [0, 1, 2, 3])
+            )
+        else:
+            # c_v = 1 - r_l (1 - s_r) - r_r (1 - s_l), s_j = exp(-q_j^2 / (2 a_s^2)); with
+            # S = 1 - (a Gaussian): r_i = 1 - S_ri, r_i s_j = 1 - S_ri,sj, so
+            # c_v = 1 + S_rl - S_rl,sr + S_rr - S_rr,sl (each S a saturating cost)
+            ws = 1.0 / config.stance_width**2
+            c_v = (
+                ConstantCost(1.0)
+                + sat([0.0, w_target], [wq, wv], [0, 2])
+                - sat([0.0, 0.0, w_target], [wq, ws, wv], [0, 1, 2])
+                + sat([0.0, w_target], [wq, wv], [1, 3])
+                - sat([0.0, 0.0, w_target], [ws, wq, wv], [0, 1, 3])
+            )
     if config.cost == "height":
         return 1.0 * c_h
     w = float(config.velocity_weight)
