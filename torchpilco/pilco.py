@@ -103,9 +103,10 @@ class PILCOConfig:
         stall_restarts: when the policy gradient vanishes at the start of an
             optimisation (L-BFGS stops after one evaluation: a policy whose bases lie
             far from every state it is applied in outputs ~0 there and has no
-            gradient), re-initialise the policy up to this many times (``restart_init``,
-            or every parameter perturbed by ``restart_noise``) and optimise again; the
-            record's ``stalled`` counts them.
+            gradient), re-initialise the policy up to this many times
+            (``restart_init``; else centres drawn from ``p(x_0)`` for a policy with
+            ``init_from_states``; else every parameter perturbed by ``restart_noise``)
+            and optimise again; the record's ``stalled`` counts them.
         fit: GP fitting settings (:class:`~torchpilco.models.FitConfig`).
         refit_from_scratch: re-initialise the GP hyper-parameters before each fit
             (PILCO's default is to start from the previous ones).
@@ -153,6 +154,8 @@ class PILCOConfig:
             raise ValueError(f"restarts must be non-negative, got {self.restarts}")
         if self.crash_retries < 0:
             raise ValueError(f"crash_retries must be non-negative, got {self.crash_retries}")
+        if self.stall_restarts < 0:
+            raise ValueError(f"stall_restarts must be non-negative, got {self.stall_restarts}")
         for name in ("lbfgs_lr", "adam_lr"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be positive, got {getattr(self, name)}")

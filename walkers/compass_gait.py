@@ -1119,22 +1119,29 @@ def collect_rollout(
     seed: int | None = None,
     options: dict[str, Any] | None = None,
     stop_on_termination: bool = True,
-) -> dict[str, np.ndarray]:
+    swing_torque: Callable[[np.ndarray], float] | None = None,
+) -> dict[str, Any]:
     """Run one episode and stack what is needed for plots and :func:`log_compass_gait_rollout`.
 
     Args:
-        env: the environment (its coordinates are used for ``states``).
+        env: the environment (its coordinates are used for ``states``), or a wrapper of
+            it with the same ``reset``/``step``/``info`` and a ``coordinates`` attribute.
         policy: ``observation `4` -> action``; None applies zero torque.
         steps: maximum number of control periods.
         seed: reset seed.
         options: reset options.
         stop_on_termination: stop at ``terminated`` or ``truncated``.
+        swing_torque: instead of ``policy``, the torque on the swing leg as a function of
+            the stance/swing state `4` (``info["state_stance_swing"]``), applied with the
+            sign that the env's coordinates need (``+u`` is on the right leg in
+            left/right coordinates).
 
     Returns:
         Dict with ``times`` `T`, ``states`` `T x 4` (env coordinates), ``states_stance_swing``
         `T x 4`, ``stance`` `T` (str), ``stance_foot`` `T x 2`, ``stance_foot_s`` `T`,
-        ``actions`` `T-1 x 1`, ``rewards`` `T-1`, ``steps`` `T` (heel strikes so far) and
-        ``terminated`` (bool), with ``T - 1`` the number of control periods run.
+        ``actions`` `T-1 x 1`, ``rewards`` `T-1`, ``steps`` `T` (heel strikes so far),
+        ``terminated`` (bool) and ``final_info`` (the last ``info`` dict: distance, fall,
+        hip velocity, ...), with ``T - 1`` the number of control periods run.
     """
     obs, info = env.reset(seed=seed, options=options)
     rec: dict[str, list[Any]] = {
@@ -1154,7 +1161,15 @@ def collect_rollout(
     push(obs, info)
     terminated = False
     for _ in range(steps):
-        a = np.zeros(1) if policy is None else np.asarray(policy(obs), dtype=np.float64).reshape(1)
+        if swing_torque is not None:
+            u = float(swing_torque(np.asarray(info["state_stance_swing"])))
+            if env.coordinates == "left_right" and info["stance"] == "right":
+                u = -u
+            a = np.array([u])
+        elif policy is None:
+            a = np.zeros(1)
+        else:
+            a = np.asarray(policy(obs), dtype=np.float64).reshape(1)
         obs, r, terminated, truncated, info = env.step(a)
         actions.append(a)
         rewards.append(r)
@@ -1172,6 +1187,7 @@ def collect_rollout(
         "actions": np.array(actions).reshape(-1, 1),
         "rewards": np.array(rewards),
         "terminated": np.array(terminated),
+        "final_info": info,
     }
 
 

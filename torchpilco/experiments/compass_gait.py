@@ -714,38 +714,20 @@ def walk(
         strikes), ``fell``, ``fall`` (reason), ``final_hip_velocity`` (m/s along the
         slope) and ``time`` (s walked).
     """
-    obs, info = env.reset(seed=seed, options=options)
-    keys = ("time", "state_stance_swing", "stance", "stance_foot", "stance_foot_s", "steps")
-    rec: dict[str, list[Any]] = {k: [info[k]] for k in keys}
-    states, actions, rewards = [np.asarray(obs, dtype=np.float64)], [], []
-    for _ in range(max(1, int(round(seconds / env.dt)))):
-        if swing_torque is not None:
-            u = float(swing_torque(np.asarray(info["state_stance_swing"])))
-            if env.coordinates == "left_right" and info["stance"] == "right":
-                u = -u  # +u is on the right leg in left/right coordinates
-            a = np.array([u])
-        elif policy is None:
-            a = np.zeros(1)
-        else:
-            a = np.asarray(policy(obs), dtype=np.float64).reshape(1)
-        obs, r, terminated, truncated, info = env.step(a)
-        states.append(np.asarray(obs, dtype=np.float64))
-        actions.append(a)
-        rewards.append(r)
-        for k in keys:
-            rec[k].append(info[k])
-        if terminated or truncated:
-            break
+    from walkers.compass_gait import collect_rollout
+
+    ro = collect_rollout(
+        env,
+        policy,
+        max(1, int(round(seconds / env.dt))),
+        seed=seed,
+        options=options,
+        swing_torque=swing_torque,
+    )
+    info = ro.pop("final_info")
+    ro.pop("terminated")
     return {
-        "times": np.array(rec["time"]),
-        "states": np.array(states),
-        "states_stance_swing": np.array(rec["state_stance_swing"]),
-        "stance": np.array(rec["stance"]),
-        "stance_foot": np.array(rec["stance_foot"]),
-        "stance_foot_s": np.array(rec["stance_foot_s"]),
-        "steps": np.array(rec["steps"]),
-        "actions": np.array(actions).reshape(-1, 1),
-        "rewards": np.array(rewards),
+        **ro,
         "distance": float(info["distance"]),
         "num_steps": int(info["steps"]),
         "fall": str(info["fall"]),
