@@ -163,6 +163,24 @@ def test_small_variance_is_accurate():
     torch.testing.assert_close(V[0, 0], torch.cos(m[0]) ** 2 * s, rtol=1e-9, atol=0)
 
 
+def test_large_variance_is_finite_and_exact():
+    # regression: e^{-(s_a + s_b)/2} (e^{s_ab} - 1) was inf * 0 for variances of
+    # hundreds (a broad action before the sine squashing, a tumbling pendulum)
+    m = torch.tensor([10.5, 31.5, -2.0])
+    S = equicorrelated_covariance(3, 0.9, scales=[8.9, 26.8, 1.5])
+    S[0, 1] = S[1, 0] = 3.0 * 80.0 * 0.999  # [u', 3u']-like, nearly collinear
+    S[1, 1] = 9.0 * 80.0
+    S[0, 0] = 80.0
+    S = 0.5 * (S + S.mT) + 1e-3 * torch.eye(3)
+    M, V, C = gaussian_sin(m, S)
+    assert torch.isfinite(V).all() and torch.isfinite(M).all()
+    s = Gaussian(m, S).sample(N_MC)
+    assert_prediction_matches_samples(Prediction(M, V, C), s, torch.sin(s))
+    mean = m.clone().requires_grad_(True)
+    (V.sum() + gaussian_sin(mean, S)[1].sum()).backward()
+    assert torch.isfinite(mean.grad).all()
+
+
 def test_batch_equals_loop():
     m = torch.randn(2, 3, 4)
     S = torch.stack([equicorrelated_covariance(4, 0.5, seed=i) for i in range(6)]).reshape(

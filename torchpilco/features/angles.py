@@ -127,12 +127,23 @@ def _sinusoid_moments(
     # 2. E[f] and the expected derivative
     M = e * torch.sin(a)
     g = e * torch.cos(a)
-    # 3. covariance from sin a sin b = (cos(a - b) - cos(a + b)) / 2; expm1 keeps the
-    #    differences of exponentials accurate for small variances
+    # 3. covariance from sin a sin b = (cos(a - b) - cos(a + b)) / 2:
+    #    V = (e^{lq} (e^{s} - 1) cos(a - b) - e^{lq} (e^{-s} - 1) cos(a + b)) / 2,
+    #    lq = -(s_aa + s_bb) / 2. expm1 keeps small variances accurate; for s >= 1 the
+    #    first product is formed as e^{lq + s} - e^{lq} (lq + s = -var(a - b) / 2 <= 0),
+    #    since e^{lq} underflows to 0 and e^{s} overflows for large variances
     lq = -0.5 * (s_d.unsqueeze(-1) + s_d.unsqueeze(-2))
     diff = a.unsqueeze(-1) - a.unsqueeze(-2)
     summ = a.unsqueeze(-1) + a.unsqueeze(-2)
-    V = 0.5 * torch.exp(lq) * (torch.expm1(s) * torch.cos(diff) - torch.expm1(-s) * torch.cos(summ))
+    elq = torch.exp(lq)
+    small = s < 1.0
+    up = torch.where(
+        small,
+        elq * torch.expm1(s.clamp(max=1.0)),
+        torch.exp((lq + s).clamp(max=50.0)) - elq,
+    )
+    down = elq * torch.expm1(-s)  # e^{-s} - 1 in [-1, inf): no overflow where s > 0
+    V = 0.5 * (up * torch.cos(diff) - down * torch.cos(summ))
     return M, V, g
 
 
