@@ -89,6 +89,41 @@ def test_nearly_noise_free_data_fit_without_cholesky_crash():
     assert (snr < 5_000).all()
 
 
+def test_fit_survives_a_numerical_failure(monkeypatch):
+    X, Y = _data(n=60, noise=0.1)
+    model = tp.GPDynamicsModel(X, Y)
+    penalty = model._penalty
+    calls = {"n": 0}
+
+    def flaky(cfg):
+        calls["n"] += 1
+        if calls["n"] == 3:  # inside the first L-BFGS step's line search
+            raise torch.linalg.LinAlgError("injected failure")
+        return penalty(cfg)
+
+    monkeypatch.setattr(model, "_penalty", flaky)
+    history = model.fit(max_iter=100)
+    assert history[0] != history[0]  # the failed step is recorded as NaN...
+    good = [h for h in history if h == h]
+    assert len(good) >= 2 and good[-1] < good[0]  # ...and the fit went on
+    assert ((model.noise_var.sqrt() / 0.1).log().abs() < 0.7).all()
+
+
+def test_fit_gives_up_after_repeated_failures(monkeypatch):
+    X, Y = _data(n=30)
+    model = tp.GPDynamicsModel(X, Y)
+    before = model.lengthscale.detach().clone()
+
+    def broken(cfg):
+        raise ValueError("injected failure")
+
+    monkeypatch.setattr(model, "_penalty", broken)
+    with pytest.warns(RuntimeWarning, match="3 numerical failures"):
+        history = model.fit(retries=2)
+    assert len(history) == 3 and all(h != h for h in history)
+    torch.testing.assert_close(model.lengthscale, before)  # the last good values
+
+
 def test_duplicate_inputs_are_fine():
     X, Y = _data(n=20)
     X = torch.cat([X, X])

@@ -63,6 +63,9 @@ class FitConfig:
         max_lengthscale_ratio: soft bound of ``l / std(X)`` (both ways).
         penalty_power: exponent of PILCO's soft penalty (large: flat inside the
             bounds, steep outside).
+        retries: numerical failures (a line search stepping into a failed
+            factorisation or NaN) survived: each restores the last good
+            hyper-parameters and continues with a fresh L-BFGS at half the step.
         progress: show a progress bar.
     """
 
@@ -72,6 +75,7 @@ class FitConfig:
     max_snr: float = 1000.0
     max_lengthscale_ratio: float = 100.0
     penalty_power: int = 30
+    retries: int = 2
     progress: bool = False
 
 
@@ -274,7 +278,7 @@ class GPDynamicsModel(nn.Module):
 
         Returns:
             The objective (negative penalised log evidence per data point and target)
-            after each L-BFGS step.
+            after each L-BFGS step (NaN for a step that failed numerically).
         """
         cfg = config or FitConfig()
         for k, v in kwargs.items():
@@ -295,16 +299,20 @@ class GPDynamicsModel(nn.Module):
         lik.train()
         mll = gpytorch.mlls.ExactMarginalLogLikelihood(lik, self.gp)
         params = [p for p in self.gp.parameters() if p.requires_grad]
-        opt = torch.optim.LBFGS(params, lr=cfg.lr, max_iter=20, line_search_fn="strong_wolfe")
         history: list[float] = []
         X_masked = self._masked(self.train_inputs)
         Y = self.train_targets.mT
+
+        def make_opt(lr: float) -> torch.optim.LBFGS:
+            return torch.optim.LBFGS(params, lr=lr, max_iter=20, line_search_fn="strong_wolfe")
 
         def closure() -> Tensor:
             opt.zero_grad()
             with _exact_settings():
                 out = self.gp(X_masked)
                 loss = -mll(out, Y).sum() / self.output_dim + self._penalty(cfg)
+            if not torch.isfinite(loss):
+                raise ValueError(f"non-finite evidence objective {loss.item()}")
             loss.backward()
             return loss
 
@@ -314,24 +322,28 @@ class GPDynamicsModel(nn.Module):
             from tqdm.auto import tqdm
 
             it = tqdm(it, desc="GP fit", leave=False)
+        opt, lr, failures = make_opt(cfg.lr), cfg.lr, 0
         last_good = {k: v.detach().clone() for k, v in self.gp.state_dict().items()}
         for _ in it:
             try:
                 loss = opt.step(closure)
-            except (RuntimeError, ValueError, gpytorch.utils.errors.NotPSDError) as err:
-                # a failed factorisation keeps the last good hyper-parameters
+            except (RuntimeError, ValueError) as err:  # NotPSDError is a RuntimeError
+                # a line search that stepped into a failed factorisation or a NaN:
+                # back to the last good hyper-parameters, on with a fresh optimiser
+                # and half the step; give up after `retries` such failures
                 self.gp.load_state_dict(last_good)
                 history.append(float("nan"))
-                _warn(f"GP fit stopped early: {err}")
-                break
-            if not torch.isfinite(loss):
-                self.gp.load_state_dict(last_good)
-                break
+                failures += 1
+                if failures > cfg.retries:
+                    _warn(f"GP fit stopped early after {failures} numerical failures: {err}")
+                    break
+                lr *= 0.5
+                opt = make_opt(lr)
+                continue
             last_good = {k: v.detach().clone() for k, v in self.gp.state_dict().items()}
             history.append(float(loss.detach()))
-            if len(history) > 1 and abs(history[-2] - history[-1]) < 1e-9 * max(
-                1.0, abs(history[-1])
-            ):
+            good = [h for h in history if math.isfinite(h)]
+            if len(good) > 1 and abs(good[-2] - good[-1]) < 1e-9 * max(1.0, abs(good[-1])):
                 break
         self.gp.eval()
         lik.eval()
