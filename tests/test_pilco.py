@@ -253,7 +253,7 @@ def _armed_learner(fail_at: int, how: str = "nan", once: bool = False, **cfg):
 
 @pytest.mark.parametrize("how", ["nan", "cholesky"])
 def test_crash_keeps_best_policy_so_far(how, caplog):
-    learner, prop = _armed_learner(fail_at=6, how=how)
+    learner, prop = _armed_learner(fail_at=6, how=how, max_rejected_in_a_row=0)
     with caplog.at_level(logging.WARNING, logger="torchpilco.pilco"):
         summary = learner.optimize_policy()
     assert summary["crashed"]
@@ -271,11 +271,24 @@ def test_crash_keeps_best_policy_so_far(how, caplog):
     assert all(torch.isfinite(p).all() for p in learner.policy.parameters())
 
 
-def test_transient_crash_is_survived():
-    # one failure at the 4th evaluation: a fresh optimiser goes on from the best point
+@pytest.mark.parametrize("how", ["nan", "cholesky"])
+def test_lasting_failure_is_rejected_and_best_policy_kept(how):
+    # every point after the 5th fails: the line search steps back until L-BFGS stops
+    learner, prop = _armed_learner(fail_at=6, how=how)
+    summary = learner.optimize_policy()
+    assert summary["evaluations"] == 5 and summary["rejected"] >= 1
+    prop.armed = False
+    with torch.no_grad():
+        assert learner.objective().item() == pytest.approx(summary["objective_after"], rel=1e-10)
+    assert summary["objective_after"] <= summary["objective_before"]
+
+
+def test_failed_trial_point_is_rejected_and_the_run_goes_on():
+    # one failure at the 4th evaluation (a line-search trial point): rejected, and the
+    # same L-BFGS run goes on from the good points
     learner, prop = _armed_learner(fail_at=4, once=True, policy_max_evals=12)
     summary = learner.optimize_policy()
-    assert summary["crashed"] and summary["crashes"] == 1
+    assert not summary["crashed"] and summary["rejected"] == 1
     assert summary["evaluations"] > 4  # it went on after the failure
     prop.armed = False
     with torch.no_grad():
@@ -283,6 +296,21 @@ def test_transient_crash_is_survived():
     assert summary["objective_after"] < summary["objective_before"]
     with pytest.raises(ValueError, match="crash_retries"):
         PILCOConfig(crash_retries=-1).validate()
+    with pytest.raises(ValueError, match="max_rejected_in_a_row"):
+        PILCOConfig(max_rejected_in_a_row=-1).validate()
+
+
+def test_transient_crash_without_rejection_is_survived():
+    # with rejection off, one failure stops the run: a fresh optimiser goes on from the
+    # best point with half the step
+    learner, prop = _armed_learner(fail_at=4, once=True, policy_max_evals=12)
+    learner.config.max_rejected_in_a_row = 0
+    summary = learner.optimize_policy()
+    assert summary["crashed"] and summary["crashes"] == 1 and summary["rejected"] == 0
+    assert summary["evaluations"] > 4
+    prop.armed = False
+    with torch.no_grad():
+        assert learner.objective().item() == pytest.approx(summary["objective_after"], rel=1e-10)
 
 
 def test_crash_at_first_evaluation_keeps_previous_policy_and_is_recorded():

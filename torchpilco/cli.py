@@ -89,6 +89,11 @@ register(
     "torchpilco.experiments.biped_model:BipedModelConfig",
     "torchpilco.experiments.biped_model:run",
 )
+register(
+    "biped-control",
+    "torchpilco.experiments.biped_control:BipedControlConfig",
+    "torchpilco.experiments.biped_control:run",
+)
 
 
 def _resolve(cfg: Any) -> type:

@@ -34,10 +34,14 @@ checkpoint (:meth:`PILCO.resume`, ``learn(..., resume=True)``) produces exactly
 the iterations the uninterrupted run would have produced, and re-writes the Rerun
 recording of the earlier iterations.
 
-Failures. If the policy optimisation meets a non-finite cost or gradient, or a
-numerical error (a failed Cholesky factorisation, a moment computation that
-overflows), the optimiser stops there; a fresh one continues from the best point
-so far with half the step (``crash_retries`` times, while evaluations are left).
+Failures. If an L-BFGS line search tries a point at which the objective breaks
+down (a non-finite cost or gradient, a failed Cholesky factorisation, a moment
+computation that overflows), that point is rejected: the line search sees a
+cost above every good one and steps back (``max_rejected_in_a_row``; the record's
+``rejected`` counts them). A failure at the start of a run, with Adam, or too many
+rejections in a row stop the optimiser instead; a fresh one continues from the
+best point so far with half the step (``crash_retries`` times, while evaluations
+are left).
 The best policy evaluated is kept (the policy the optimisation started from if
 no evaluation succeeded), a warning is logged (logger ``torchpilco.pilco``) and
 the iteration's record says ``crashed = True``, with the reasons in ``message``.
@@ -107,6 +111,11 @@ class PILCOConfig:
             (``restart_init``; else centres drawn from ``p(x_0)`` for a policy with
             ``init_from_states``; else every parameter perturbed by ``restart_noise``)
             and optimise again; the record's ``stalled`` counts them.
+        max_rejected_in_a_row: an L-BFGS trial point at which the objective breaks
+            down numerically (a step to absurd parameters: NaN, a failed
+            factorisation) is rejected, the line search sees a cost above every good
+            one and steps back; after this many rejections in a row the run counts
+            as crashed (see ``crash_retries``). The record's ``rejected`` counts them.
         fit: GP fitting settings (:class:`~torchpilco.models.FitConfig`).
         refit_from_scratch: re-initialise the GP hyper-parameters before each fit
             (PILCO's default is to start from the previous ones).
@@ -129,6 +138,7 @@ class PILCOConfig:
     restart_noise: float = 0.1
     crash_retries: int = 2
     stall_restarts: int = 3
+    max_rejected_in_a_row: int = 10
     fit: FitConfig = field(default_factory=FitConfig)
     refit_from_scratch: bool = False
     progress: bool = True
@@ -156,6 +166,10 @@ class PILCOConfig:
             raise ValueError(f"crash_retries must be non-negative, got {self.crash_retries}")
         if self.stall_restarts < 0:
             raise ValueError(f"stall_restarts must be non-negative, got {self.stall_restarts}")
+        if self.max_rejected_in_a_row < 0:
+            raise ValueError(
+                f"max_rejected_in_a_row must be non-negative, got {self.max_rejected_in_a_row}"
+            )
         for name in ("lbfgs_lr", "adam_lr"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be positive, got {getattr(self, name)}")
@@ -546,26 +560,67 @@ class PILCO:
         spent. The best point evaluated is kept in any case.
 
         Returns:
-            A dict with ``best`` (objective), ``start``, ``evals``, ``crashes`` (their
+            A dict with ``best`` (objective), ``start``, ``evals`` (good evaluations),
+            ``calls`` (with the rejected ones), ``rejected``, ``crashes`` (their
             messages) and ``crashed``.
         """
         cfg = self.config
         params = _policy_params(self.policy)
+        names = [(n, p) for n, p in self.policy.named_parameters() if p.requires_grad]
         best: dict[str, Any] = {"value": math.inf, "params": _snapshot(params)}
-        info: dict[str, Any] = {"evals": 0, "crashes": [], "start": math.nan}
+        info: dict[str, Any] = {
+            "evals": 0,
+            "calls": 0,
+            "rejected": 0,
+            "crashes": [],
+            "start": math.nan,
+            "worst": -math.inf,
+        }
         budget = self._budget()
+        run = {"good": 0, "failed_in_a_row": 0}
 
-        def closure() -> Tensor:
-            opt.zero_grad()
+        def evaluate() -> Tensor:
             J = self.objective()
             if not torch.isfinite(J):
                 raise OptimizationCrash(f"non-finite objective {J.item()}")
             J.backward()
-            for p in params:
-                if p.grad is not None and not torch.isfinite(p.grad).all():
-                    raise OptimizationCrash("non-finite policy gradient")
+            bad = [
+                f"{name} ({int((~torch.isfinite(p.grad)).sum())} of {p.numel()})"
+                for name, p in names
+                if p.grad is not None and not torch.isfinite(p.grad).all()
+            ]
+            if bad:
+                raise OptimizationCrash(
+                    f"non-finite policy gradient in {', '.join(bad)} at J = {J.item():.6g}"
+                )
+            return J
+
+        def closure() -> Tensor:
+            opt.zero_grad()
+            info["calls"] += 1
+            try:
+                J = evaluate()
+            except (OptimizationCrash, RuntimeError, ValueError) as err:
+                # a trial point of the line search (not the run's start) that breaks
+                # down numerically is rejected: a cost above every good one with a
+                # zero gradient makes the line search step back
+                lbfgs = isinstance(opt, torch.optim.LBFGS)
+                if not _is_numerical_failure(err) or run["good"] == 0 or not lbfgs:
+                    raise
+                if run["failed_in_a_row"] >= cfg.max_rejected_in_a_row:
+                    raise
+                run["failed_in_a_row"] += 1
+                info["rejected"] += 1
+                logger.debug("rejected a trial point (%s)", err)
+                for p in params:
+                    p.grad = torch.zeros_like(p)
+                worst = info["worst"]
+                return torch.tensor(worst + 1.0 + abs(worst), dtype=self.dtype)
             value = float(J.detach())
+            run["good"] += 1
+            run["failed_in_a_row"] = 0
             info["evals"] += 1
+            info["worst"] = max(info["worst"], value)
             if info["evals"] == 1:
                 info["start"] = value
             if value < best["value"]:
@@ -577,11 +632,12 @@ class PILCO:
             return J
 
         for attempt in range(cfg.crash_retries + 1):
-            remaining = budget - info["evals"]
+            remaining = budget - info["calls"]
             if remaining <= 0:
                 break
             opt = self._make_optimizer(params, 0.5**attempt, remaining)
             self.optimizer = opt
+            run["good"], run["failed_in_a_row"] = 0, 0
             try:
                 if isinstance(opt, torch.optim.LBFGS):
                     opt.step(closure)  # type: ignore[arg-type]
@@ -606,7 +662,7 @@ class PILCO:
 
         Returns:
             A summary: ``objective_before``, ``objective_after``, ``evaluations``,
-            ``crashed``, ``message``, ``seconds``.
+            ``crashed``, ``crashes``, ``rejected``, ``stalled``, ``message``, ``seconds``.
         """
         from tqdm import tqdm  # the text bar: tqdm.auto warns in notebooks without ipywidgets
 
@@ -664,6 +720,7 @@ class PILCO:
             "evaluations": sum(r["evals"] for r in runs),
             "crashed": bool(crashed),
             "crashes": sum(len(r["crashes"]) for r in runs),
+            "rejected": sum(r["rejected"] for r in runs),
             "message": message,
             "seconds": time.perf_counter() - t0,
         }
@@ -710,6 +767,7 @@ class PILCO:
             "evaluations": opt["evaluations"],
             "crashed": opt["crashed"],
             "crashes": opt["crashes"],
+            "rejected": opt["rejected"],
             "stalled": opt["stalled"],
             "message": opt["message"] or pred["message"],
             "fit_seconds": fit_seconds,
