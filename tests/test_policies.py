@@ -228,6 +228,75 @@ def test_gradients_reach_all_parameters(x4):
         assert prm.grad.abs().max() > 0, name
 
 
+# -- the pseudo-target parametrisation ---------------------------------------------------
+def _targets_policy(features=None, D=4, M=6, seed=0):
+    pi = RBFPolicy(
+        D, 1, M, max_action=2.0, features=features, parametrization="targets", noise_ratio=1e-2
+    )
+    with torch.no_grad():
+        g = torch.Generator().manual_seed(seed)
+        pi.centres.copy_(1.5 * torch.randn(M, pi.input_dim, generator=g))
+        pi.log_lengthscales.fill_(0.0)
+        pi.targets.copy_(0.5 * torch.randn(M, 1, generator=g))
+    return pi
+
+
+def test_targets_are_the_pseudo_data_gp_mean():
+    pi = _targets_policy()
+    c, t = pi.centres.detach(), pi.targets.detach()
+    K = torch.exp(-0.5 * torch.cdist(c, c) ** 2)
+    w = torch.linalg.solve(K + 1e-2 * torch.eye(6), t)
+    torch.testing.assert_close(pi.basis_weights().detach(), w)
+    # the network interpolates its pseudo-targets up to the noise ratio
+    torch.testing.assert_close(pi.network(c).detach(), K @ w)
+    assert (pi.network(c).detach() - t).abs().max() < 0.05
+    assert {n for n, _ in pi.named_parameters()} == {"centres", "log_lengthscales", "targets"}
+    assert pi.num_parameters == RBFPolicy(4, 1, 6).num_parameters
+    assert "targets" in repr(pi)
+
+
+@pytest.mark.parametrize("features", [None, AngleFeatures([1], replace=True)])
+def test_targets_policy_exact_mc_and_gradients(features, x4):
+    pi = _targets_policy(features)
+    p = pi.predict(x4)
+    s = x4.sample(N_MC if features is None else 10)
+    if features is None:  # with features the network's input is moment matched (above)
+        assert_prediction_matches_samples(p, s, pi(s))
+    (p.mean.sum() + p.cov.sum() + p.cross_cov.sum()).backward()
+    for name, prm in pi.named_parameters():
+        assert prm.grad is not None and torch.isfinite(prm.grad).all(), name
+        assert prm.grad.abs().max() > 0, name
+
+
+def test_targets_gradcheck():
+    m = torch.tensor([0.2, -0.1], dtype=torch.float64)
+    S = torch.tensor([[0.3, 0.1], [0.1, 0.2]], dtype=torch.float64)
+
+    def f(c, ll, t):
+        pi = RBFPolicy(2, 1, 3, max_action=1.5, parametrization="targets", noise_ratio=0.1)
+        with torch.no_grad():
+            pi.centres.copy_(c)
+            pi.log_lengthscales.copy_(ll)
+            pi.targets.copy_(t)
+        del pi.centres, pi.log_lengthscales, pi.targets
+        pi.centres, pi.log_lengthscales, pi.targets = c, ll, t
+        p = pi.predict(Gaussian(m, S))
+        return p.mean, p.cov, p.cross_cov
+
+    g = torch.Generator().manual_seed(1)
+    c = torch.randn(3, 2, generator=g, dtype=torch.float64).requires_grad_()
+    ll = torch.tensor([-0.2, 0.3], dtype=torch.float64, requires_grad=True)
+    t = torch.randn(3, 1, generator=g, dtype=torch.float64).requires_grad_()
+    assert torch.autograd.gradcheck(f, (c, ll, t))
+
+
+def test_bad_parametrization():
+    with pytest.raises(ValueError, match="parametrization"):
+        RBFPolicy(4, 1, 5, parametrization="alphas")
+    with pytest.raises(ValueError, match="noise_ratio"):
+        RBFPolicy(4, 1, 5, parametrization="targets", noise_ratio=0.0)
+
+
 # -- parameters and initialisation -------------------------------------------------------
 def test_parameter_counts():
     # the paper: 50 bases on the compass gait's 4-D state, 1 action: 305 parameters

@@ -10,7 +10,11 @@ Setup (all in :class:`CartPoleConfig`), PILCO's settings throughout:
   augmentation ``z = [x, dx, dtheta, theta, sin theta, cos theta]``; the GP sees
   ``[x, dx, dtheta, sin theta, cos theta, u]`` (not the raw angle), the policy
   ``[x, dx, dtheta, sin theta, cos theta]``;
-* policy: an RBF network with 50 bases (305 parameters) and the sine saturation;
+* policy: an RBF network with 50 bases (305 parameters) and the sine saturation,
+  parametrised by pseudo-targets as MATLAB PILCO's ``congp`` policy
+  (``parametrization="targets"``: centres drawn from ``p(x_0)``, targets from
+  ``N(0, 0.1^2)``, widths ``[1, 1, 1, 0.7, 0.7]``); learning the weights directly
+  instead (``policy_parametrization="weights"``) optimises far worse here;
 * cost: ``1 - exp(-d^2 / (2 a^2))``, ``a = 0.25``, with ``d`` the distance of the
   pole's tip ``(x + l sin theta, -l cos theta)`` from the upright position above
   the origin ``(0, l)``: a :class:`~torchpilco.costs.SaturatingCost` on
@@ -64,6 +68,8 @@ class CartPoleConfig:
         initial_state_std: std of every coordinate of the initial state.
         observation_noise_std: measurement noise std.
         num_basis: RBF bases of the policy.
+        policy_parametrization: ``"targets"`` (PILCO's pseudo-targets) or ``"weights"``
+            (see :class:`~torchpilco.policies.RBFPolicy`).
         cost_width: ``a`` of the saturating cost.
         optimizer: ``"lbfgs"`` or ``"adam"``.
         policy_iterations: L-BFGS iterations (Adam steps) per optimisation.
@@ -89,6 +95,7 @@ class CartPoleConfig:
     initial_state_std: float = 0.1
     observation_noise_std: float = 0.01
     num_basis: int = 50
+    policy_parametrization: str = "targets"
     cost_width: float = 0.25
     optimizer: str = "lbfgs"
     policy_iterations: int = 100
@@ -132,11 +139,18 @@ def make_learner(config: CartPoleConfig):
         torch.as_tensor(env.initial_state_mean, dtype=dtype),
         config.initial_state_std**2 * torch.eye(4, dtype=dtype),
     )
-    # policy on [x, dx, dtheta, sin theta, cos theta], centres drawn from p(x0)
+    # policy on [x, dx, dtheta, sin theta, cos theta], centres drawn from p(x0); PILCO's
+    # initial widths (log [1 1 1 0.7 0.7]) and targets 0.1 randn
     policy = RBFPolicy(
-        4, 1, config.num_basis, max_action=1.0, features=PolicyAngles([3], replace=True)
+        4,
+        1,
+        config.num_basis,
+        max_action=1.0,
+        features=PolicyAngles([3], replace=True),
+        parametrization=config.policy_parametrization,
     ).to(dtype)
-    policy.init_from_states(x0, generator=g, weight_std=0.1, lengthscales=1.0)
+    widths = torch.tensor([1.0, 1.0, 1.0, 0.7, 0.7], dtype=dtype)
+    policy.init_from_states(x0, generator=g, weight_std=0.1, lengthscales=widths)
     # the tip's squared distance d^2 = |C ([x, sin, cos] - [0, 0, -1])|^2
     C = torch.tensor([[1.0, l, 0.0], [0.0, 0.0, l]], dtype=dtype)
     cost = SaturatingCost(

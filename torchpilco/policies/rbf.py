@@ -23,6 +23,16 @@ policy input for angles (its cart-pole policy sees ``[x, dx, dtheta, sin theta,
 cos theta]``). ``RBFPolicy(4, 1, 50, 20.0, features=AngleFeatures([0], replace=True))``
 has 305 parameters. The paper does not say which input it used; no other natural
 count (signal or noise variances, a bias) gives 305.
+
+Two parametrisations of the same function class. ``parametrization="weights"``
+learns the ``w_i`` directly. ``parametrization="targets"`` learns pseudo-targets
+``t_i`` instead and sets the weights to the mean of a GP through the pseudo-data
+``(c_i, t_i)``: ``w = (K + r I)^-1 t`` with ``K_ij = exp(-1/2 (c_i - c_j)^T W^-1
+(c_i - c_j))`` and a fixed noise-to-signal ratio ``r`` (MATLAB PILCO's ``congp``
+policy). The network is the same, and so is the parameter count (``t`` replaces
+``w``), but the optimisation sees a better conditioned problem: a target is the
+network's value near its centre, whatever the other centres do. On the cart-pole
+swing-up this decides whether L-BFGS gets anywhere (docs: policy search).
 """
 
 from __future__ import annotations
@@ -77,7 +87,9 @@ class RBFPolicy(Policy):
 
     * ``centres`` `M x D_in`, the locations ``c_i``;
     * ``log_lengthscales`` `D_in`, ``log l_d`` of the shared widths ``W = diag(l^2)``;
-    * ``weights`` `M x F`, the ``w_i``.
+    * ``weights`` `M x F`, the ``w_i`` (``parametrization="weights"``), or
+      ``targets`` `M x F`, the pseudo-targets ``t_i`` (``parametrization="targets"``;
+      :meth:`basis_weights` computes the weights from them).
 
     ``D_in = D`` without ``features``, else ``features.out_dim(D)``.
 
@@ -91,6 +103,10 @@ class RBFPolicy(Policy):
             state first (moment matched for Gaussians), e.g.
             ``AngleFeatures(angle_dims, replace=True)``.
         generator: random-number generator of the initialisation.
+        parametrization: ``"weights"`` (learn ``w``) or ``"targets"`` (learn the
+            pseudo-targets ``t``, ``w = (K + r I)^-1 t``; see the module docstring).
+        noise_ratio: ``r``, the pseudo-data's noise-to-signal variance ratio
+            (``"targets"`` only; PILCO's ``0.01^2``).
 
     The constructor draws every parameter from a standard normal
     (:meth:`init_random`, the paper's initialisation; for the widths their
@@ -115,8 +131,16 @@ class RBFPolicy(Policy):
         max_action: float | Sequence[float] | Tensor | None = None,
         features: FeatureMap | None = None,
         generator: torch.Generator | None = None,
+        parametrization: str = "weights",
+        noise_ratio: float = 1e-4,
     ) -> None:
         _check_dims(state_dim, action_dim)
+        if parametrization not in ("weights", "targets"):
+            raise ValueError(
+                f"parametrization must be 'weights' or 'targets', got {parametrization!r}"
+            )
+        if not (isinstance(noise_ratio, (int, float)) and noise_ratio > 0):
+            raise ValueError(f"noise_ratio must be a positive number, got {noise_ratio!r}")
         if isinstance(num_basis, bool) or not isinstance(num_basis, int) or num_basis < 1:
             raise ValueError(f"num_basis must be a positive int, got {num_basis!r}")
         if features is not None and not isinstance(features, FeatureMap):
@@ -127,17 +151,23 @@ class RBFPolicy(Policy):
         self.input_dim = state_dim if features is None else features.out_dim(state_dim)
         self.centres = nn.Parameter(torch.empty(num_basis, self.input_dim))
         self.log_lengthscales = nn.Parameter(torch.empty(self.input_dim))
-        self.weights = nn.Parameter(torch.empty(num_basis, action_dim))
+        self.parametrization = parametrization
+        self.noise_ratio = float(noise_ratio)
+        # the learned `M x F` values: the weights w, or the pseudo-targets t
+        if parametrization == "weights":
+            self.weights = nn.Parameter(torch.empty(num_basis, action_dim))
+        else:
+            self.targets = nn.Parameter(torch.empty(num_basis, action_dim))
         u_max = None if max_action is None else as_max_action(max_action, action_dim)
         self.register_buffer("max_action", u_max)
         self.init_random(generator)
 
     # -- initialisation -----------------------------------------------------------------
     def init_random(self, generator: torch.Generator | None = None) -> None:
-        """Draw centres, weights and log-widths from a standard normal (the paper)."""
+        """Draw centres, weights (or targets) and log-widths from a standard normal (the paper)."""
         with torch.no_grad():
             self.centres.normal_(generator=generator)
-            self.weights.normal_(generator=generator)
+            self._values.normal_(generator=generator)
             self.log_lengthscales.normal_(generator=generator)
 
     def init_from_states(
@@ -154,7 +184,8 @@ class RBFPolicy(Policy):
                 the ``M`` centres from, or `n x D` states to pick them from (without
                 replacement when ``n >= M``).
             generator: random-number generator.
-            weight_std: the weights are drawn from ``N(0, weight_std^2)``.
+            weight_std: the weights (the pseudo-targets with
+                ``parametrization="targets"``) are drawn from ``N(0, weight_std^2)``.
             lengthscales: the widths ``l`` (scalar or `D_in`), in feature space.
         """
         ref = self.centres
@@ -187,9 +218,28 @@ class RBFPolicy(Policy):
         with torch.no_grad():
             self.centres.copy_(c)
             self.log_lengthscales.copy_(ell.log())
-            self.weights.normal_(0.0, weight_std, generator=generator)
+            self._values.normal_(0.0, weight_std, generator=generator)
 
     # -- evaluation ---------------------------------------------------------------------
+    @property
+    def _values(self) -> Tensor:
+        """The learned `M x F` values: ``weights`` or ``targets``."""
+        return self.weights if self.parametrization == "weights" else self.targets
+
+    def basis_weights(self) -> Tensor:
+        """`M x F` weights ``w`` of the basis functions (computed from the targets with
+        ``parametrization="targets"``, differentiably)."""
+        if self.parametrization == "weights":
+            return self.weights
+        # w = (K + r I)^-1 t, K the basis functions' kernel between the centres
+        iL = torch.exp(-self.log_lengthscales)
+        c = self.centres * iL
+        sq = (c * c).sum(-1)
+        d2 = (sq.unsqueeze(-1) + sq.unsqueeze(-2) - 2.0 * c @ c.mT).clamp_min(0.0)
+        eye = torch.eye(self.num_basis, dtype=c.dtype, device=c.device)
+        K = torch.exp(-0.5 * d2) + self.noise_ratio * eye
+        return torch.cholesky_solve(self.targets, torch.linalg.cholesky(K))
+
     @property
     def lengthscales(self) -> Tensor:
         """`D_in` widths ``l`` (``W = diag(l^2)``)."""
@@ -201,7 +251,7 @@ class RBFPolicy(Policy):
         a, c = y * iL, self.centres * iL
         # squared distances by the expansion |a|^2 + |c|^2 - 2 a.c: no `... x M x D` tensor
         d2 = (a * a).sum(-1, keepdim=True) + (c * c).sum(-1) - 2.0 * a @ c.mT
-        return torch.exp(-0.5 * d2.clamp_min(0.0)) @ self.weights
+        return torch.exp(-0.5 * d2.clamp_min(0.0)) @ self.basis_weights()
 
     def forward(self, x: Tensor) -> Tensor:
         """Actions `... x F` for states `... x D`."""
@@ -236,18 +286,19 @@ class RBFPolicy(Policy):
             y = self.features.predict(x)
             m, S = y.mean, y.cov
         # 2. exact moments of u' (se_moments: beta = w^T, alpha^2 = 1, no GP variance term)
+        w = self.basis_weights()  # once: a solve with "targets"
         mean, cov, cross = se_moments(
             m,
             S,
             self.centres,
-            self.weights.mT,
+            w.mT,
             inv_l2.expand(F, self.input_dim),
             torch.ones(F, dtype=m.dtype, device=m.device),
             None,
         )
         # 3. cov[x, u'] through the features by the expected Jacobian
         if self.features is not None:
-            cross = y.cross_cov @ _rbf_gain(m, S, self.centres, self.weights, inv_l2)
+            cross = y.cross_cov @ _rbf_gain(m, S, self.centres, w, inv_l2)
         pre = Prediction(mean, cov, cross)
         # 4. the saturation
         return pre if self.max_action is None else _saturate(pre, self.max_action)
@@ -271,5 +322,6 @@ class RBFPolicy(Policy):
         bound = None if self.max_action is None else self.max_action.tolist()
         return (
             f"state_dim={self.state_dim}, action_dim={self.action_dim}, "
-            f"num_basis={self.num_basis}, input_dim={self.input_dim}, max_action={bound}"
+            f"num_basis={self.num_basis}, input_dim={self.input_dim}, max_action={bound}, "
+            f"parametrization={self.parametrization!r}"
         )
