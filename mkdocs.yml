@@ -48,6 +48,7 @@ nav:
   - Experiments:
       - glob:compass_gait_experiment.md
       - glob:biped_model.md
+      - glob:biped_control.md
   - API reference:
       - api/index.md
       - api/distributions.md
