@@ -138,6 +138,46 @@ def test_stance_weighted_velocity_term():
         CompassGaitConfig(velocity_term="magic").validate()
 
 
+@pytest.mark.parametrize("parametrization", ["weights", "targets"])
+def test_mirror_policy_is_symmetric_and_exact(parametrization):
+    from torchpilco.distributions import Prediction
+    from torchpilco.propagation.moment_matching import se_moments
+    from torchpilco.testing import assert_prediction_matches_samples
+
+    g = torch.Generator().manual_seed(3)
+    pi = cg.MirrorRBFPolicy(8, 20.0, generator=g, parametrization=parametrization).double()
+    with torch.no_grad():
+        pi.centres.mul_(0.5)
+        pi.log_lengthscales.fill_(0.0)
+        (pi.weights if parametrization == "weights" else pi.targets).mul_(0.3)
+    x = torch.randn(50, 4, dtype=torch.float64, generator=g)
+    torch.testing.assert_close(pi(x[:, list(cg.MIRROR)]), -pi(x))
+    assert pi.num_parameters == 8 * 4 + 8 + 2
+    c, w, inv_l2 = pi._full()
+
+    def network(y):  # u' before the saturation, `... x 1`
+        return torch.exp(-0.5 * (((y.unsqueeze(-2) - c) ** 2) * inv_l2).sum(-1)) @ w
+
+    if parametrization == "targets":  # the network interpolates its pseudo-targets
+        assert (network(pi.centres) - pi.targets).abs().max() < 1e-2
+    # the network's moments are exact (the saturation after it is PILCO's Gaussian
+    # approximation, tested with the policies)
+    s = Gaussian(
+        torch.tensor([-0.3, 0.2, 1.0, -0.5], dtype=torch.float64),
+        0.05 * torch.eye(4, dtype=torch.float64),
+    )
+    one = torch.ones(1, dtype=torch.float64)
+    mean, cov, cross = se_moments(s.mean, s.cov, c, w.mT, inv_l2.unsqueeze(0), one, None)
+    samples = s.sample(400_000, generator=g)
+    with torch.no_grad():
+        assert_prediction_matches_samples(Prediction(mean, cov, cross), samples, network(samples))
+    p = pi.predict(s)
+    (p.mean.sum() + p.cov.sum()).backward()
+    assert all(torch.isfinite(q.grad).all() and q.grad.abs().max() > 0 for q in pi.parameters())
+    with pytest.raises(ValueError, match="parametrization"):
+        cg.MirrorRBFPolicy(4, parametrization="alphas")
+
+
 def test_cost_values_and_shape():
     """The cost lies in [0, 1]; it is 0 for an upright stance leg walking at v*."""
     for coordinates in ("left_right", "stance_swing"):

@@ -163,6 +163,10 @@ class CompassGaitConfig:
             ``"mirror_rbf"`` (:class:`MirrorRBFPolicy`, the same controller for either
             stance leg; left/right coordinates only) or ``"auto"``: ``"mirror_rbf"`` in
             left/right coordinates, ``"rbf"`` in stance/swing coordinates.
+        policy_parametrization: ``"weights"`` (learn the basis weights) or
+            ``"targets"`` (PILCO's pseudo-targets, ``w = (K + r I)^-1 t``; see
+            :class:`~torchpilco.policies.RBFPolicy`); every learned value is drawn
+            from a standard normal either way.
         mirror_data: in left/right coordinates, the GP also learns from every transition
             with the legs swapped (the walker's symmetry); ignored in stance/swing
             coordinates, whose state is already the same for either leg.
@@ -224,6 +228,7 @@ class CompassGaitConfig:
     initial_var: float = 1e-4
     num_basis: int = 50
     policy: str = "auto"
+    policy_parametrization: str = "weights"
     mirror_data: bool = True
     height_width: float = 0.35
     velocity_window: float = 0.6
@@ -268,6 +273,11 @@ class CompassGaitConfig:
         if self.velocity_term not in ("soft_or", "stance_weighted"):
             raise ValueError(
                 f"velocity_term must be 'soft_or' or 'stance_weighted', got {self.velocity_term!r}"
+            )
+        if self.policy_parametrization not in ("weights", "targets"):
+            raise ValueError(
+                "policy_parametrization must be 'weights' or 'targets', got "
+                f"{self.policy_parametrization!r}"
             )
         if self.policy not in ("auto", "rbf", "mirror_rbf"):
             raise ValueError(f"policy must be 'auto', 'rbf' or 'mirror_rbf', got {self.policy!r}")
@@ -398,33 +408,64 @@ class MirrorRBFPolicy(Policy):
     :class:`~torchpilco.policies.RBFPolicy` (math.md Sec. 2). Parameters:
     ``M * 4 + M + 2`` (252 for ``M = 50``), drawn from a standard normal.
 
+    With ``parametrization="targets"`` the learned values are pseudo-targets ``t_i``
+    (the torque before saturation near ``c_i``, ``-t_i`` near ``P c_i``) and the ``2 M``
+    weights are ``(K + r I)^-1 [t; -t]`` (PILCO's ``congp``; the mirror symmetry is
+    kept, as ``K`` commutes with the swap of the two halves).
+
     Args:
         num_basis: ``M``.
         max_action: the torque bound (N m).
         generator: random-number generator of the initialisation.
+        parametrization: ``"weights"`` or ``"targets"``.
+        noise_ratio: ``r`` (``"targets"`` only).
     """
 
     def __init__(
-        self, num_basis: int, max_action: float = 20.0, generator: torch.Generator | None = None
+        self,
+        num_basis: int,
+        max_action: float = 20.0,
+        generator: torch.Generator | None = None,
+        parametrization: str = "weights",
+        noise_ratio: float = 1e-4,
     ) -> None:
         if isinstance(num_basis, bool) or not isinstance(num_basis, int) or num_basis < 1:
             raise ValueError(f"num_basis must be a positive int, got {num_basis!r}")
+        if parametrization not in ("weights", "targets"):
+            raise ValueError(
+                f"parametrization must be 'weights' or 'targets', got {parametrization!r}"
+            )
         super().__init__(4, 1)
         self.num_basis = num_basis
         self.max_action = float(max_action)
+        self.parametrization = parametrization
+        self.noise_ratio = float(noise_ratio)
         self.centres = nn.Parameter(torch.empty(num_basis, 4))
         self.log_lengthscales = nn.Parameter(torch.empty(2))
-        self.weights = nn.Parameter(torch.empty(num_basis, 1))
+        values = nn.Parameter(torch.empty(num_basis, 1))
+        if parametrization == "weights":
+            self.weights = values
+        else:
+            self.targets = values
         with torch.no_grad():
-            for p in (self.centres, self.log_lengthscales, self.weights):
+            for p in (self.centres, self.log_lengthscales, values):
                 p.normal_(generator=generator)
 
     def _full(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """All ``2 M`` centres `2M x 4`, weights `2M x 1` and inverse squared widths `4`."""
         c = torch.cat([self.centres, self.centres[:, list(MIRROR)]], 0)
-        w = torch.cat([self.weights, -self.weights], 0)
         ll = self.log_lengthscales
         inv_l2 = torch.exp(-2.0 * torch.stack([ll[0], ll[0], ll[1], ll[1]]))
+        if self.parametrization == "weights":
+            w = torch.cat([self.weights, -self.weights], 0)
+        else:
+            a = c * inv_l2.sqrt()
+            sq = (a * a).sum(-1)
+            d2 = (sq.unsqueeze(-1) + sq.unsqueeze(-2) - 2.0 * a @ a.mT).clamp_min(0.0)
+            eye = torch.eye(c.shape[0], dtype=c.dtype, device=c.device)
+            K = torch.exp(-0.5 * d2) + self.noise_ratio * eye
+            t = torch.cat([self.targets, -self.targets], 0)
+            w = torch.cholesky_solve(t, torch.linalg.cholesky(K))
         return c, w, inv_l2
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
@@ -593,9 +634,14 @@ def make_policy(config: CompassGaitConfig):
     kind = config.policy
     if kind == "auto":
         kind = "mirror_rbf" if config.coordinates == "left_right" else "rbf"
+    par = config.policy_parametrization
     if kind == "mirror_rbf":
-        return MirrorRBFPolicy(config.num_basis, 20.0, generator=g).to(torch.float64)
-    return RBFPolicy(4, 1, config.num_basis, 20.0, generator=g).to(torch.float64)
+        return MirrorRBFPolicy(config.num_basis, 20.0, generator=g, parametrization=par).to(
+            torch.float64
+        )
+    return RBFPolicy(4, 1, config.num_basis, 20.0, generator=g, parametrization=par).to(
+        torch.float64
+    )
 
 
 def _mirror_learner_class():
