@@ -9,7 +9,9 @@ Setup (all in :class:`PendulumConfig`):
 
 * augmentation ``z = [theta, thdot, sin theta, cos theta]``; the GP sees
   ``[thdot, sin theta, cos theta, u]``, the policy ``[thdot, sin theta, cos theta]``;
-* policy: an RBF network with ``num_basis`` bases and the sine saturation to 2;
+* policy: an RBF network with ``num_basis`` bases and the sine saturation to 2,
+  parametrised by pseudo-targets (MATLAB PILCO's ``congp``; initial widths
+  ``[1, 0.7, 0.7]``, targets ``0.1 randn``);
 * cost: the saturating cost of the tip's distance from the top,
   ``1 - exp(-d^2 / (2 a^2))`` with ``d^2 = sin^2 theta + (cos theta - 1)^2``;
 * a 1 s random rollout, then 3 s trials (60 steps: from the bottom a swing-up
@@ -69,6 +71,8 @@ class PendulumConfig:
         x0_std_theta: std of the angle in the ``"down"`` ``p(x_0)``.
         x0_std_thdot: std of the angular velocity in the ``"down"`` ``p(x_0)``.
         num_basis: RBF bases.
+        policy_parametrization: ``"targets"`` (PILCO's pseudo-targets) or ``"weights"``
+            (see :class:`~torchpilco.policies.RBFPolicy`).
         cost_width: ``a`` of the saturating cost.
         optimizer: ``"lbfgs"`` or ``"adam"``.
         policy_iterations: L-BFGS iterations (Adam steps).
@@ -98,6 +102,7 @@ class PendulumConfig:
     x0_std_theta: float = 0.1
     x0_std_thdot: float = 0.1
     num_basis: int = 30
+    policy_parametrization: str = "targets"
     cost_width: float = 0.5
     optimizer: str = "lbfgs"
     policy_iterations: int = 100
@@ -207,13 +212,18 @@ def make_learner(config: PendulumConfig):
         raise ValueError(f"x0 must be 'auto', 'down' or 'uniform', got {config.x0!r}")
     # policy on [thdot, sin theta, cos theta], centres drawn from p(x0)
     policy = RBFPolicy(
-        2, 1, config.num_basis, max_action=2.0, features=PolicyAngles([0], replace=True)
+        2,
+        1,
+        config.num_basis,
+        max_action=2.0,
+        features=PolicyAngles([0], replace=True),
+        parametrization=config.policy_parametrization,
     ).to(dtype)
     policy.init_from_states(
         x0.samples if isinstance(x0, Particles) else x0,
         generator=g,
         weight_std=0.1,
-        lengthscales=1.0,
+        lengthscales=torch.tensor([1.0, 0.7, 0.7], dtype=dtype),
     )
     cost = SaturatingCost(
         target=torch.tensor([0.0, 1.0], dtype=dtype),
