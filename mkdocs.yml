@@ -46,6 +46,7 @@ nav:
       - glob:walkers/*.md
   # the experiment pages that exist (docs/hooks.py)
   - Experiments:
+      - glob:policy_search.md
       - glob:compass_gait_experiment.md
       - glob:biped_model.md
       - glob:biped_control.md
