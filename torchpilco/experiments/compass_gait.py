@@ -99,6 +99,7 @@ from torch import nn
 from torchpilco.distributions import Prediction
 from torchpilco.experiments import ExperimentResult, make_propagator, recording_path, write_json
 from torchpilco.policies import Policy, saturate, saturate_points
+from torchpilco.policies.rbf import pseudo_target_weights
 from torchpilco.propagation.moment_matching import se_moments
 
 __all__ = [
@@ -459,13 +460,8 @@ class MirrorRBFPolicy(Policy):
         if self.parametrization == "weights":
             w = torch.cat([self.weights, -self.weights], 0)
         else:
-            a = c * inv_l2.sqrt()
-            sq = (a * a).sum(-1)
-            d2 = (sq.unsqueeze(-1) + sq.unsqueeze(-2) - 2.0 * a @ a.mT).clamp_min(0.0)
-            eye = torch.eye(c.shape[0], dtype=c.dtype, device=c.device)
-            K = torch.exp(-0.5 * d2) + self.noise_ratio * eye
             t = torch.cat([self.targets, -self.targets], 0)
-            w = torch.cholesky_solve(t, torch.linalg.cholesky(K))
+            w = pseudo_target_weights(c, inv_l2, t, self.noise_ratio)
         return c, w, inv_l2
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:

@@ -49,7 +49,32 @@ from torchpilco.policies.linear import _check_dims, _check_points, _check_state
 from torchpilco.policies.saturation import _saturate, _squash, as_max_action
 from torchpilco.propagation.moment_matching import se_moments
 
-__all__ = ["RBFPolicy"]
+__all__ = ["RBFPolicy", "pseudo_target_weights"]
+
+
+def pseudo_target_weights(
+    centres: Tensor, inv_l2: Tensor, targets: Tensor, noise_ratio: float
+) -> Tensor:
+    """Weights of the RBF network that is the GP mean through pseudo-data.
+
+    ``w = (K + r I)^-1 t`` with ``K_ij = exp(-1/2 (c_i - c_j)^T diag(inv_l2) (c_i - c_j))``
+    (MATLAB PILCO's ``congp`` policy; differentiable in every argument).
+
+    Args:
+        centres: `M x D_in` pseudo-inputs ``c_i``.
+        inv_l2: `D_in` inverse squared widths.
+        targets: `M x F` pseudo-targets ``t_i``.
+        noise_ratio: ``r > 0``, the pseudo-data's noise-to-signal variance ratio.
+
+    Returns:
+        `M x F` weights.
+    """
+    a = centres * inv_l2.sqrt()
+    sq = (a * a).sum(-1)
+    d2 = (sq.unsqueeze(-1) + sq.unsqueeze(-2) - 2.0 * a @ a.mT).clamp_min(0.0)
+    eye = torch.eye(centres.shape[0], dtype=centres.dtype, device=centres.device)
+    K = torch.exp(-0.5 * d2) + noise_ratio * eye
+    return torch.cholesky_solve(targets, torch.linalg.cholesky(K))
 
 
 def _rbf_gain(m: Tensor, S: Tensor, centres: Tensor, weights: Tensor, inv_l2: Tensor) -> Tensor:
@@ -231,14 +256,8 @@ class RBFPolicy(Policy):
         ``parametrization="targets"``, differentiably)."""
         if self.parametrization == "weights":
             return self.weights
-        # w = (K + r I)^-1 t, K the basis functions' kernel between the centres
-        iL = torch.exp(-self.log_lengthscales)
-        c = self.centres * iL
-        sq = (c * c).sum(-1)
-        d2 = (sq.unsqueeze(-1) + sq.unsqueeze(-2) - 2.0 * c @ c.mT).clamp_min(0.0)
-        eye = torch.eye(self.num_basis, dtype=c.dtype, device=c.device)
-        K = torch.exp(-0.5 * d2) + self.noise_ratio * eye
-        return torch.cholesky_solve(self.targets, torch.linalg.cholesky(K))
+        inv_l2 = torch.exp(-2.0 * self.log_lengthscales)
+        return pseudo_target_weights(self.centres, inv_l2, self.targets, self.noise_ratio)
 
     @property
     def lengthscales(self) -> Tensor:
