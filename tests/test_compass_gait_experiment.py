@@ -178,6 +178,23 @@ def test_mirror_policy_is_symmetric_and_exact(parametrization):
         cg.MirrorRBFPolicy(4, parametrization="alphas")
 
 
+def test_mirror_policy_init_from_states():
+    pi = cg.MirrorRBFPolicy(6, parametrization="targets").double()
+    x0 = Gaussian(
+        torch.tensor([-0.36, 0.23, 1.5, -0.8], dtype=torch.float64),
+        1e-4 * torch.eye(4, dtype=torch.float64),
+    )
+    pi.init_from_states(x0, generator=torch.Generator().manual_seed(0), lengthscales=[0.5, 2.0])
+    torch.testing.assert_close(pi.centres.mean(0), x0.mean, atol=0.02, rtol=0)
+    torch.testing.assert_close(pi.log_lengthscales.exp(), torch.tensor([0.5, 2.0]).double())
+    assert pi.targets.abs().max() < 0.5
+    states = torch.randn(3, 4, dtype=torch.float64)
+    pi.init_from_states(states, generator=torch.Generator().manual_seed(0))
+    assert all((states - c).abs().sum(-1).min() < 1e-12 for c in pi.centres.detach())
+    with pytest.raises(TypeError):
+        pi.init_from_states(torch.randn(3, 5))
+
+
 def test_cost_values_and_shape():
     """The cost lies in [0, 1]; it is 0 for an upright stance leg walking at v*."""
     for coordinates in ("left_right", "stance_swing"):

@@ -96,7 +96,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from torchpilco.distributions import Prediction
+from torchpilco.distributions import Gaussian, Prediction
 from torchpilco.experiments import ExperimentResult, make_propagator, recording_path, write_json
 from torchpilco.policies import Policy, saturate, saturate_points
 from torchpilco.policies.rbf import pseudo_target_weights
@@ -451,6 +451,49 @@ class MirrorRBFPolicy(Policy):
         with torch.no_grad():
             for p in (self.centres, self.log_lengthscales, values):
                 p.normal_(generator=generator)
+
+    def init_from_states(
+        self,
+        states: Gaussian | torch.Tensor,
+        generator: torch.Generator | None = None,
+        weight_std: float = 0.1,
+        lengthscales: float | Sequence[float] = 1.0,
+    ) -> None:
+        """Place the ``M`` learned centres on states; small random weights (or targets).
+
+        What :class:`PILCO` uses to re-initialise a policy whose gradient vanished.
+
+        Args:
+            states: a Gaussian over the state (mean `4`) to sample the centres from, or
+                `n x 4` states to pick them from.
+            generator: random-number generator.
+            weight_std: the weights (targets) are drawn from ``N(0, weight_std^2)``.
+            lengthscales: the widths (scalar, or ``[angles, rates]``).
+        """
+        M = self.num_basis
+        ref = self.centres
+        if isinstance(states, Gaussian):
+            if states.dim != 4 or states.mean.dim() != 1:
+                raise ValueError("states must be one 4-dim Gaussian")
+            x = states.sample(M, generator=generator).to(ref)
+        elif isinstance(states, torch.Tensor) and states.dim() == 2 and states.shape[-1] == 4:
+            n = states.shape[0]
+            pick = (
+                torch.randperm(n, generator=generator)[:M]
+                if n >= M
+                else torch.randint(n, (M,), generator=generator)
+            )
+            x = states[pick].to(ref)
+        else:
+            raise TypeError("states must be a 4-dim Gaussian or an `n x 4` tensor")
+        ell = torch.as_tensor(lengthscales, dtype=ref.dtype).expand(2)
+        if (ell <= 0).any() or not torch.isfinite(ell).all():
+            raise ValueError(f"lengthscales must be positive, got {ell.tolist()}")
+        values = self.weights if self.parametrization == "weights" else self.targets
+        with torch.no_grad():
+            self.centres.copy_(x)
+            self.log_lengthscales.copy_(ell.log())
+            values.normal_(0.0, weight_std, generator=generator)
 
     def _full(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """All ``2 M`` centres `2M x 4`, weights `2M x 1` and inverse squared widths `4`."""
