@@ -67,7 +67,9 @@ class PendulumConfig:
             particle propagator and ``"down"`` otherwise; ``"down"``, a Gaussian around the
             bottom ``[pi, 0]`` with the two stds below; ``"uniform"``, Gymnasium's own
             reset distribution (uniform angle, ``|thdot| <= 1``) as ``num_particles``
-            fixed particles, for the particle propagator only.
+            fixed particles, for the particle propagator only; ``"matched"``, the
+            Gaussian with that distribution's mean and covariance (``theta`` std
+            ``pi / sqrt 3``, ``thdot`` std ``1 / sqrt 3``), for moment matching.
         x0_std_theta: std of the angle in the ``"down"`` ``p(x_0)``.
         x0_std_thdot: std of the angular velocity in the ``"down"`` ``p(x_0)``.
         num_basis: RBF bases.
@@ -208,8 +210,13 @@ def make_learner(config: PendulumConfig):
         gx = torch.Generator().manual_seed(config.seed + 7919)
         u = torch.rand(config.num_particles, 2, generator=gx, dtype=dtype) * 2 - 1
         x0 = Particles(u * torch.tensor([math.pi, 1.0], dtype=dtype))
+    elif kind == "matched":
+        x0 = Gaussian(
+            torch.zeros(2, dtype=dtype),
+            torch.diag(torch.tensor([math.pi**2 / 3, 1.0 / 3], dtype=dtype)),
+        )
     else:
-        raise ValueError(f"x0 must be 'auto', 'down' or 'uniform', got {config.x0!r}")
+        raise ValueError(f"x0 must be 'auto', 'down', 'uniform' or 'matched', got {config.x0!r}")
     # policy on [thdot, sin theta, cos theta], centres drawn from p(x0)
     policy = RBFPolicy(
         2,
