@@ -191,7 +191,7 @@ def test_mirror_policy_init_from_states():
     states = torch.randn(3, 4, dtype=torch.float64)
     pi.init_from_states(states, generator=torch.Generator().manual_seed(0))
     assert all((states - c).abs().sum(-1).min() < 1e-12 for c in pi.centres.detach())
-    with pytest.raises(TypeError):
+    with pytest.raises(ValueError, match="states must be"):
         pi.init_from_states(torch.randn(3, 5))
 
 

@@ -565,8 +565,8 @@ class PILCO:
             messages) and ``crashed``.
         """
         cfg = self.config
-        params = _policy_params(self.policy)
         names = [(n, p) for n, p in self.policy.named_parameters() if p.requires_grad]
+        params: list[Tensor] = [p for _, p in names]  # _policy_params, with the names
         best: dict[str, Any] = {"value": math.inf, "params": _snapshot(params)}
         info: dict[str, Any] = {
             "evals": 0,

@@ -25,6 +25,7 @@ __all__ = [
     "ExperimentResult",
     "make_propagator",
     "recording_path",
+    "run_from_argv",
     "summarize",
     "write_json",
 ]
@@ -82,6 +83,33 @@ class ExperimentResult:
     solved: bool
     solved_at_seconds: float
     summary: dict[str, Any] = field(default_factory=dict)
+
+
+def run_from_argv(config_cls: type, run: Any, argv: list[str] | None = None) -> int:
+    """``python -m torchpilco.experiments.<name> [key=value ...]``: build, run, print.
+
+    Args:
+        config_cls: the experiment's dataclass configuration.
+        run: its ``run(config)``, returning a result with a ``files`` dict.
+        argv: the ``key=value`` overrides (default ``sys.argv[1:]``).
+
+    Returns:
+        The exit status (0); the result's files are printed as JSON.
+    """
+    import logging
+    import sys
+
+    import torch
+
+    from torchpilco.cli import build_config
+
+    args = sys.argv[1:] if argv is None else argv
+    overrides = dict(a.split("=", 1) for a in args)
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s: %(message)s")
+    torch.set_default_dtype(torch.float64)
+    result = run(build_config(config_cls, overrides))
+    print(json.dumps(result.files, indent=1))
+    return 0
 
 
 def write_json(path: str, data: dict[str, Any]) -> None:

@@ -49,7 +49,6 @@ torchpilco.experiments.biped_control [key=value ...]``; ``TORCHPILCO_SMOKE_TEST=
 from __future__ import annotations
 
 import dataclasses
-import json
 import logging
 import math
 import os
@@ -865,17 +864,9 @@ def _pad_speed(speed: Tensor, D: int) -> Tensor:
 
 def main(argv: list[str] | None = None) -> int:
     """``python -m torchpilco.experiments.biped_control [key=value ...]``."""
-    import sys
+    from torchpilco.experiments import run_from_argv
 
-    from torchpilco.cli import build_config
-
-    args = sys.argv[1:] if argv is None else argv
-    overrides = dict(a.split("=", 1) for a in args)
-    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s: %(message)s")
-    torch.set_default_dtype(torch.float64)
-    result = run(build_config(BipedControlConfig, overrides))
-    print(json.dumps(result.files, indent=1))
-    return 0
+    return run_from_argv(BipedControlConfig, run, argv)
 
 
 if __name__ == "__main__":  # pragma: no cover

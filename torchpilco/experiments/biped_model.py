@@ -896,17 +896,9 @@ def _max_torque(data: dict[str, np.ndarray]) -> float:
 
 def main(argv: list[str] | None = None) -> int:
     """``python -m torchpilco.experiments.biped_model [key=value ...]``."""
-    import sys
+    from torchpilco.experiments import run_from_argv
 
-    from torchpilco.cli import build_config
-
-    args = sys.argv[1:] if argv is None else argv
-    overrides = dict(a.split("=", 1) for a in args)
-    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s: %(message)s")
-    torch.set_default_dtype(torch.float64)
-    result = run(build_config(BipedModelConfig, overrides))
-    print(json.dumps({k: result.files[k] for k in result.files}, indent=1))
-    return 0
+    return run_from_argv(BipedModelConfig, run, argv)
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -99,7 +99,7 @@ from torch import nn
 from torchpilco.distributions import Gaussian, Prediction
 from torchpilco.experiments import ExperimentResult, make_propagator, recording_path, write_json
 from torchpilco.policies import Policy, saturate, saturate_points
-from torchpilco.policies.rbf import pseudo_target_weights
+from torchpilco.policies.rbf import draw_states, pseudo_target_weights
 from torchpilco.propagation.moment_matching import se_moments
 
 __all__ = [
@@ -465,35 +465,25 @@ class MirrorRBFPolicy(Policy):
 
         Args:
             states: a Gaussian over the state (mean `4`) to sample the centres from, or
-                `n x 4` states to pick them from.
+                `n x 4` states to pick them from (:func:`~torchpilco.policies.rbf.draw_states`).
             generator: random-number generator.
             weight_std: the weights (targets) are drawn from ``N(0, weight_std^2)``.
             lengthscales: the widths (scalar, or ``[angles, rates]``).
         """
-        M = self.num_basis
         ref = self.centres
-        if isinstance(states, Gaussian):
-            if states.dim != 4 or states.mean.dim() != 1:
-                raise ValueError("states must be one 4-dim Gaussian")
-            x = states.sample(M, generator=generator).to(ref)
-        elif isinstance(states, torch.Tensor) and states.dim() == 2 and states.shape[-1] == 4:
-            n = states.shape[0]
-            pick = (
-                torch.randperm(n, generator=generator)[:M]
-                if n >= M
-                else torch.randint(n, (M,), generator=generator)
-            )
-            x = states[pick].to(ref)
-        else:
-            raise TypeError("states must be a 4-dim Gaussian or an `n x 4` tensor")
+        x = draw_states(states, self.num_basis, 4, generator).to(ref)
         ell = torch.as_tensor(lengthscales, dtype=ref.dtype).expand(2)
         if (ell <= 0).any() or not torch.isfinite(ell).all():
             raise ValueError(f"lengthscales must be positive, got {ell.tolist()}")
-        values = self.weights if self.parametrization == "weights" else self.targets
         with torch.no_grad():
             self.centres.copy_(x)
             self.log_lengthscales.copy_(ell.log())
-            values.normal_(0.0, weight_std, generator=generator)
+            self._values.normal_(0.0, weight_std, generator=generator)
+
+    @property
+    def _values(self) -> torch.Tensor:
+        """The learned `M x 1` values: ``weights`` or ``targets``."""
+        return self.weights if self.parametrization == "weights" else self.targets
 
     def _full(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """All ``2 M`` centres `2M x 4`, weights `2M x 1` and inverse squared widths `4`."""

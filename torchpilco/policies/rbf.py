@@ -49,7 +49,45 @@ from torchpilco.policies.linear import _check_dims, _check_points, _check_state
 from torchpilco.policies.saturation import _saturate, _squash, as_max_action
 from torchpilco.propagation.moment_matching import se_moments
 
-__all__ = ["RBFPolicy", "pseudo_target_weights"]
+__all__ = ["RBFPolicy", "draw_states", "pseudo_target_weights"]
+
+
+def _sq_dist(a: Tensor, c: Tensor) -> Tensor:
+    """`... x M` squared distances of scaled points `... x D` to `M x D` by the expansion
+    ``|a|^2 + |c|^2 - 2 a.c`` (no `... x M x D` tensor), clamped at 0."""
+    d2 = (a * a).sum(-1, keepdim=True) + (c * c).sum(-1) - 2.0 * a @ c.mT
+    return d2.clamp_min(0.0)
+
+
+def draw_states(
+    states: Gaussian | Tensor, num: int, state_dim: int, generator: torch.Generator | None = None
+) -> Tensor:
+    """``num`` states to place RBF centres on.
+
+    Args:
+        states: a Gaussian over the state (mean `state_dim`) to sample from, or
+            `n x state_dim` states to pick from (without replacement when ``n >= num``).
+        num: how many.
+        state_dim: ``D``.
+        generator: random-number generator.
+
+    Returns:
+        `num x D` states.
+    """
+    if isinstance(states, Gaussian):
+        if states.dim != state_dim or states.mean.dim() != 1:
+            raise ValueError(f"states must be one {state_dim}-dim Gaussian")
+        return states.sample(num, generator=generator)
+    if isinstance(states, Tensor):
+        if states.dim() != 2 or states.shape[-1] != state_dim or states.shape[0] < 1:
+            raise ValueError(f"states must be `n x {state_dim}`, got shape {tuple(states.shape)}")
+        n = states.shape[0]
+        if n >= num:
+            pick = torch.randperm(n, generator=generator)[:num]
+        else:
+            pick = torch.randint(n, (num,), generator=generator)
+        return states[pick.to(states.device)]
+    raise TypeError(f"states must be a Gaussian or a Tensor, got {type(states).__name__}")
 
 
 def pseudo_target_weights(
@@ -70,8 +108,7 @@ def pseudo_target_weights(
         `M x F` weights.
     """
     a = centres * inv_l2.sqrt()
-    sq = (a * a).sum(-1)
-    d2 = (sq.unsqueeze(-1) + sq.unsqueeze(-2) - 2.0 * a @ a.mT).clamp_min(0.0)
+    d2 = _sq_dist(a, a)
     eye = torch.eye(centres.shape[0], dtype=centres.dtype, device=centres.device)
     K = torch.exp(-0.5 * d2) + noise_ratio * eye
     return torch.cholesky_solve(targets, torch.linalg.cholesky(K))
@@ -214,25 +251,8 @@ class RBFPolicy(Policy):
             lengthscales: the widths ``l`` (scalar or `D_in`), in feature space.
         """
         ref = self.centres
-        M = self.num_basis
         # 1. M states
-        if isinstance(states, Gaussian):
-            if states.dim != self.state_dim or states.mean.dim() != 1:
-                raise ValueError(f"states must be one {self.state_dim}-dim Gaussian")
-            x = states.sample(M, generator=generator).to(ref)
-        elif isinstance(states, Tensor):
-            if states.dim() != 2 or states.shape[-1] != self.state_dim or states.shape[0] < 1:
-                raise ValueError(
-                    f"states must be `n x {self.state_dim}`, got shape {tuple(states.shape)}"
-                )
-            n = states.shape[0]
-            if n >= M:
-                pick = torch.randperm(n, generator=generator)[:M]
-            else:
-                pick = torch.randint(n, (M,), generator=generator)
-            x = states[pick.to(states.device)].to(ref)
-        else:
-            raise TypeError(f"states must be a Gaussian or a Tensor, got {type(states).__name__}")
+        x = draw_states(states, self.num_basis, self.state_dim, generator).to(ref)
         # 2. centres in feature space, widths, weights
         c = x if self.features is None else self.features.points(x)
         ell = torch.as_tensor(lengthscales, dtype=ref.dtype, device=ref.device)
@@ -267,10 +287,8 @@ class RBFPolicy(Policy):
     def network(self, y: Tensor) -> Tensor:
         """The unsaturated network ``u'(y)`` on feature points `... x D_in` -> `... x F`."""
         iL = torch.exp(-self.log_lengthscales)
-        a, c = y * iL, self.centres * iL
-        # squared distances by the expansion |a|^2 + |c|^2 - 2 a.c: no `... x M x D` tensor
-        d2 = (a * a).sum(-1, keepdim=True) + (c * c).sum(-1) - 2.0 * a @ c.mT
-        return torch.exp(-0.5 * d2.clamp_min(0.0)) @ self.basis_weights()
+        d2 = _sq_dist(y * iL, self.centres * iL)
+        return torch.exp(-0.5 * d2) @ self.basis_weights()
 
     def forward(self, x: Tensor) -> Tensor:
         """Actions `... x F` for states `... x D`."""
