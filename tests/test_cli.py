@@ -218,3 +218,11 @@ def test_pendulum_planning_distributions():
         make_learner(PendulumConfig(progress=False, x0="uniform"))
     with pytest.raises(ValueError, match="x0 must be"):
         make_learner(PendulumConfig(progress=False, x0="top"))
+
+
+def test_run_from_argv_names_a_bad_argument():
+    from torchpilco.experiments import run_from_argv
+    from torchpilco.experiments.biped_model import BipedModelConfig
+
+    with pytest.raises(SystemExit, match="key=value overrides of BipedModelConfig"):
+        run_from_argv(BipedModelConfig, lambda cfg: None, ["--bogus"])

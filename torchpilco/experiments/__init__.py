@@ -104,6 +104,11 @@ def run_from_argv(config_cls: type, run: Any, argv: list[str] | None = None) -> 
     from torchpilco.cli import build_config
 
     args = sys.argv[1:] if argv is None else argv
+    bad = [a for a in args if "=" not in a]
+    if bad:
+        raise SystemExit(
+            f"arguments must be key=value overrides of {config_cls.__name__}, got {bad}"
+        )
     overrides = dict(a.split("=", 1) for a in args)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s: %(message)s")
     torch.set_default_dtype(torch.float64)
