@@ -18,6 +18,9 @@ With ``--objective`` (or by default after the table above) it also times the ful
 PILCO objective: the expected saturating cost summed over a 40-step moment-matching
 rollout through the GP and a 50-basis RBF policy (F = 1), forward and forward +
 gradient with respect to the policy parameters, for (D, n) = (4, 200) and (8, 450).
+``--propagators moment_matching,mm_recompute,mm_keep_q`` sets the default layer (a
+step's ``Q`` kept for the backward pass when it takes at most 16 MiB) beside the one
+that always recomputes ``Q`` and the one that always keeps it.
 
 Usage::
 
@@ -29,6 +32,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import resource
 import subprocess
 import sys
@@ -125,6 +129,12 @@ def _step_fn(impl, model, Din, E):
     return predict, step
 
 
+# glibc's malloc raises its mmap threshold after large frees and then keeps freed
+# blocks resident; a fixed threshold returns every large block to the system on free,
+# so that resident memory before a pass is what the pass starts from
+_WORKER_ENV = {**os.environ, "MALLOC_MMAP_THRESHOLD_": str(128 * 1024)}
+
+
 def _rss_bytes() -> int:
     with open("/proc/self/statm") as f:
         return int(f.read().split()[1]) * resource.getpagesize()
@@ -159,8 +169,9 @@ def worker(impl: str, n: int, Din: int, E: int, mode: str, steps: int, repeats: 
 
     with torch.no_grad():
         run(False)  # warm up, and the model's cache
-    run(True)
     base = _rss_bytes()
+    run(True)  # the memory figure: this first forward + backward pass's peak over base
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
     out = {}
     for backward in (False, True):
         times = []
@@ -173,7 +184,6 @@ def worker(impl: str, n: int, Din: int, E: int, mode: str, steps: int, repeats: 
                     run(False)
             times.append(time.perf_counter() - t0)
         out["fwd_bwd" if backward else "fwd"] = sorted(times)[len(times) // 2]
-    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
     out["peak_bytes"] = max(0, peak - base)
     return out
 
@@ -195,7 +205,9 @@ def objective_worker(D: int, n: int, repeats: int, propagator: str = "moment_mat
         policy.log_lengthscales.fill_(0.0)
     cost = tp.SaturatingCost(torch.zeros(D), torch.eye(D))
     prop = {
-        "moment_matching": tp.MomentMatching(),
+        "moment_matching": tp.MomentMatching(),  # default: Q kept when <= 16 MiB per step
+        "mm_recompute": tp.MomentMatching(cache_bytes=0),  # Q recomputed in backward
+        "mm_keep_q": tp.MomentMatching(cache_bytes=2**40),  # Q always kept
         "particles": tp.ParticleSampling(500, seed=0),
         "linearization": tp.Linearization(),
     }[propagator]
@@ -205,10 +217,13 @@ def objective_worker(D: int, n: int, repeats: int, propagator: str = "moment_mat
         states = prop.rollout(model, policy, x0, CHAIN)
         return sum(cost.expected(s).mean for s in states)
 
+    # memory: the peak of the first forward + backward pass over the resident memory
+    # before it (measured after a warm-up, the allocator's retained pages would hide it)
+    base = _rss_bytes()
+    J().backward()
+    peak = max(0, resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024 - base)
     with torch.no_grad():
         J()
-    J().backward()
-    base = _rss_bytes()
     out = {}
     for backward in (False, True):
         times = []
@@ -222,7 +237,7 @@ def objective_worker(D: int, n: int, repeats: int, propagator: str = "moment_mat
                     J()
             times.append(time.perf_counter() - t0)
         out["fwd_bwd" if backward else "fwd"] = sorted(times)[len(times) // 2]
-    out["peak_bytes"] = max(0, resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024 - base)
+    out["peak_bytes"] = peak
     out["num_policy_parameters"] = policy.num_parameters
     return out
 
@@ -230,7 +245,7 @@ def objective_worker(D: int, n: int, repeats: int, propagator: str = "moment_mat
 def _spawn_objective(D, n, repeats, propagator) -> dict:
     cmd = [sys.executable, __file__, "--objective-worker", str(D), str(n), propagator]
     cmd += ["--repeats", str(repeats)]
-    res = subprocess.run(cmd, capture_output=True, text=True, check=False)
+    res = subprocess.run(cmd, capture_output=True, text=True, check=False, env=_WORKER_ENV)
     if res.returncode != 0:
         return {"error": (res.stderr.strip().splitlines() or ["killed"])[-1]}
     return json.loads(res.stdout.strip().splitlines()[-1])
@@ -263,7 +278,7 @@ def print_objective_table(repeats: int, propagators: list[str]) -> list[dict]:
 def _spawn(impl, n, Din, E, mode, steps, repeats) -> dict:
     cmd = [sys.executable, __file__, "--worker", impl, str(n), str(Din), str(E), mode, str(steps)]
     cmd += ["--repeats", str(repeats)]
-    res = subprocess.run(cmd, capture_output=True, text=True, check=False)
+    res = subprocess.run(cmd, capture_output=True, text=True, check=False, env=_WORKER_ENV)
     if res.returncode != 0:
         return {"error": (res.stderr.strip().splitlines() or ["killed"])[-1]}
     return json.loads(res.stdout.strip().splitlines()[-1])

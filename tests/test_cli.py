@@ -207,9 +207,11 @@ def test_pendulum_planning_distributions():
     import torchpilco as tp
     from torchpilco.experiments.pendulum import PendulumConfig, make_learner
 
-    mm = make_learner(PendulumConfig(progress=False))  # x0 = "auto": a Gaussian at the bottom
+    mm = make_learner(PendulumConfig(progress=False))  # x0 = "auto": the mixture
     assert not isinstance(mm.initial_state, tp.Particles)
-    assert mm.initial_state.mean.tolist() == [math.pi, 0.0]
+    assert mm.initial_state.mean.shape == (8, 2)
+    down = make_learner(PendulumConfig(progress=False, x0="down"))
+    assert down.initial_state.mean.tolist() == [math.pi, 0.0]
     pt = make_learner(PendulumConfig(progress=False, propagator="particles", num_particles=64))
     assert isinstance(pt.initial_state, tp.Particles)  # the reset distribution's particles
     s = pt.initial_state.samples
@@ -218,6 +220,18 @@ def test_pendulum_planning_distributions():
         make_learner(PendulumConfig(progress=False, x0="uniform"))
     with pytest.raises(ValueError, match="x0 must be"):
         make_learner(PendulumConfig(progress=False, x0="top"))
+    # the mixture: K cells over the angle whose moments are the reset distribution's
+    mix = make_learner(PendulumConfig(progress=False, x0="mixture", x0_components=6))
+    x0 = mix.initial_state
+    assert x0.mean.shape == (6, 2) and x0.cov.shape == (6, 2, 2)
+    m = tp.distributions.mixture_moments(x0)
+    torch.testing.assert_close(m.mean, torch.zeros(2, dtype=torch.float64))
+    torch.testing.assert_close(
+        m.cov, torch.diag(torch.tensor([math.pi**2 / 3, 1 / 3], dtype=torch.float64))
+    )
+    assert mix.policy.centres.shape[0] == 30
+    with pytest.raises(ValueError, match="Gaussian propagators"):
+        make_learner(PendulumConfig(progress=False, x0="mixture", propagator="particles"))
 
 
 def test_run_from_argv_names_a_bad_argument():

@@ -465,3 +465,50 @@ def test_predicted_costs_are_the_per_step_expected_costs():
                 assert m.item() == pytest.approx(e.mean.item(), rel=1e-12, abs=1e-15)
                 assert v.item() == pytest.approx(e.var.item(), rel=1e-12, abs=1e-15)
             assert learner.objective().item() == pytest.approx(mean.mean().item(), rel=1e-12)
+
+
+def test_mixture_initial_state_averages_the_component_objectives():
+    """A `K x D` p(x_0) is an equal-weight mixture: J is the mean of the components' J."""
+    learner = make_learner()
+    learner.initial_data()
+    learner.fit_model()
+    means = torch.tensor([[-0.2], [0.0], [0.3]])
+    covs = torch.tensor([0.01, 0.02, 0.005]).reshape(3, 1, 1)
+    singles = []
+    for k in range(3):
+        learner.initial_state = tp.Gaussian(means[k], covs[k])
+        with torch.no_grad():
+            singles.append(learner.predict()[1:])
+    learner.initial_state = tp.Gaussian(means, covs)
+    with torch.no_grad():
+        states, mean, var = learner.predict()
+    assert states[-1].mean.shape == (3, 1) and mean.shape == var.shape == (9,)
+    ms = torch.stack([m for m, _ in singles])  # K x T+1
+    vs = torch.stack([v for _, v in singles])
+    torch.testing.assert_close(mean, ms.mean(0), rtol=1e-12, atol=1e-14)
+    # the mixture's variance: within-component plus between-component spread
+    torch.testing.assert_close(var, vs.mean(0) + ms.var(0, unbiased=False), rtol=1e-10, atol=1e-14)
+    # and it is differentiable: one backward through the vectorised rollout
+    J = learner.objective()
+    grads = torch.autograd.grad(J, list(learner.policy.parameters()))
+    assert all(torch.isfinite(g).all() for g in grads)
+    arrays = learner._prediction_arrays()
+    assert len(arrays["state_mean"]) == 9 and len(arrays["state_mean"][0]) == 1
+
+
+def test_mixture_initial_state_needs_a_gaussian_propagator():
+    env = Integrator()
+    policy = LinearPolicy(1, 1, max_action=1.0)
+    cost = SaturatingCost(target=torch.tensor([1.0]), weight=torch.tensor([1.0]))
+    x0 = tp.Gaussian(torch.zeros(3, 1), torch.eye(1).expand(3, 1, 1))
+    with pytest.raises(ValueError, match="mixture initial_state"):
+        PILCO(env, policy, cost, tp.ParticleSampling(20), 5, x0)
+    with pytest.raises(TypeError, match="initial_state"):
+        PILCO(
+            env,
+            policy,
+            cost,
+            tp.MomentMatching(),
+            5,
+            tp.Gaussian(torch.zeros(2, 2, 1), torch.eye(1).expand(2, 2, 1, 1)),
+        )

@@ -369,3 +369,14 @@ def test_bad_inputs(x4):
         saturate_points(torch.zeros(2), None)
     with pytest.raises(ValueError, match="`n x 4`"):
         pi.init_from_states(torch.zeros(3, 2))
+
+
+def test_draw_states_from_a_mixture_takes_turns():
+    from torchpilco.policies.rbf import draw_states
+
+    x = Gaussian(torch.tensor([[-5.0, 0.0], [5.0, 0.0]]), 1e-6 * torch.eye(2).expand(2, 2, 2))
+    c = draw_states(x, 7, 2, generator=torch.Generator().manual_seed(0))
+    assert c.shape == (7, 2)
+    assert (c[:, 0] < 0).sum() == 4 and (c[:, 0] > 0).sum() == 3
+    with pytest.raises(ValueError, match="Gaussian"):
+        draw_states(Gaussian(torch.zeros(2, 2, 2), torch.eye(2).expand(2, 2, 2, 2)), 3, 2)

@@ -24,6 +24,7 @@ class TestMomentMatching(PropagatorTestCase):
 class TestParticleSampling(PropagatorTestCase):
     num_mc = 200_000
     extra_se = 1.0  # as many particles as Monte Carlo samples
+    supports_batch = False  # a batch of particle clouds is one Particles, not a batch
 
     def create_propagator(self):
         return tp.ParticleSampling(num_particles=200_000, seed=3)
@@ -201,16 +202,102 @@ def test_feature_subsets_gradcheck():
 
 
 def test_backward_keeps_no_pair_intermediates(model):
-    """Only m, S and the model's tensors are saved for backward: no `E x E x n x n` block."""
+    """Without the cache only m, S and the model's tensors are saved: no `E x E x n x n` block."""
     x = _input(5)
     m = x.mean.clone().requires_grad_(True)
     c = model.cache
-    out = PairMoments.apply(m, x.cov, c.X, c.beta, c.inv_lengthscale_sq, c.signal_var, c.iK)
+    out = PairMoments.apply(m, x.cov, c.X, c.beta, c.inv_lengthscale_sq, c.signal_var, c.iK, 0)
     saved = out[0].grad_fn.saved_tensors
     n = c.X.shape[0]
     largest = max(t.numel() for t in saved)
     assert largest <= c.iK.numel()  # the model's own iK, E x n x n; nothing per pair
     assert all(t.numel() < 3 * 3 * n * n for t in saved)
+    assert out[0].grad_fn.cache is None
+
+
+def test_cached_q_gives_the_same_gradients(model):
+    """Keeping Q for the backward pass (cache_bytes) changes nothing but the speed."""
+    x = _input(5)
+    c = model.cache
+    args = (c.X, c.beta, c.inv_lengthscale_sq, c.signal_var, c.iK)
+    g = torch.Generator().manual_seed(3)
+    W, w = torch.randn(3, 3, generator=g), torch.randn(3, generator=g)
+    grads = []
+    for cache_bytes in (0, 2**30):
+        m = x.mean.clone().requires_grad_(True)
+        S = x.cov.clone().requires_grad_(True)
+        E2, tr = PairMoments.apply(m, S, *args, cache_bytes)
+        assert (E2.grad_fn.cache is None) == (cache_bytes == 0)
+        grads.append(torch.autograd.grad((E2 * W).sum() + (tr * w).sum(), (m, S)))
+    for a, b in zip(*grads, strict=True):
+        torch.testing.assert_close(a, b, rtol=1e-13, atol=1e-15)
+    # too big for the budget: recomputed
+    n = c.X.shape[0]
+    E2, _ = PairMoments.apply(x.mean.requires_grad_(True), x.cov, *args, 6 * n * n * 8 - 1)
+    assert E2.grad_fn.cache is None
+
+
+@pytest.mark.parametrize("cache_bytes", [0, 2**30], ids=["recompute", "cached"])
+def test_pair_moments_batched_and_chunked_gradcheck(model, cache_bytes, monkeypatch):
+    """A `2 x 2` batch in chunks of two `n x n` blocks (pairs and batch both split)."""
+    from torchpilco.propagation import moment_matching as mmod
+
+    n = model.cache.X.shape[0]
+    monkeypatch.setattr(mmod, "_CHUNK_BYTES", 2 * 8 * n * n)
+    c = model.cache
+    x = _input(5, scale=0.3)
+    shift = 0.3 * torch.tensor([[-1.0, 0.0], [0.5, 1.0]]).unsqueeze(-1)
+    m = (x.mean + shift).requires_grad_(True)
+    S = (torch.tensor([[1.0, 0.5], [2.0, 1.5]])[..., None, None] * x.cov).requires_grad_(True)
+
+    def f(m_, S_):
+        return PairMoments.apply(
+            m_, S_, c.X, c.beta, c.inv_lengthscale_sq, c.signal_var, c.iK, cache_bytes
+        )
+
+    E2, tr = f(m, S)
+    for i in range(2):
+        for j in range(2):
+            e, t = _pair_moments_plain(
+                m[i, j], S[i, j], c.X, c.beta, c.inv_lengthscale_sq, c.signal_var, c.iK
+            )
+            torch.testing.assert_close(E2[i, j], e, rtol=1e-12, atol=1e-13)
+            torch.testing.assert_close(tr[i, j], t, rtol=1e-12, atol=1e-13)
+    assert torch.autograd.gradcheck(f, (m, S))
+
+
+def test_batched_rollout_with_rbf_policy_equals_one_at_a_time():
+    """A mixture p(x_0) through GP, angle features and an RBF policy, vectorised."""
+    from torchpilco.features.augmentation import AngleAugmentation
+
+    g = torch.Generator().manual_seed(0)
+    X = torch.randn(40, 6, generator=g)
+    Y = 0.1 * torch.stack([torch.sin(X[:, 0] + X[:, 3]), X[:, 1] * X[:, 2], torch.cos(X[:, 5])], -1)
+    dyn = tp.GPDynamicsModel(X, Y)
+    dyn.fit(max_iter=30)
+    aug = AngleAugmentation(3, [1])  # z = [x0, theta, x2, sin, cos]
+    policy = tp.RBFPolicy(
+        3, 1, 10, max_action=2.0, generator=g, features=tp.features.AngleFeatures([1], replace=True)
+    )
+    m0 = torch.tensor([[0.0, 3.0, 0.1], [0.2, -1.0, 0.0], [0.1, 0.5, -0.3]])
+    S0 = torch.stack([correlated_covariance(3, 0.3, 0.2 + 0.1 * k) for k in range(3)])
+    for prop in (tp.MomentMatching(), tp.MomentMatching(cache_bytes=0), tp.Linearization()):
+        states = prop.rollout(dyn, policy, tp.Gaussian(m0, S0), 5, aug, [0, 1, 2])
+        J = sum(s.mean.sum() + s.var.sum() for s in states)
+        grads = torch.autograd.grad(J, list(policy.parameters()))
+        total = [torch.zeros_like(p) for p in policy.parameters()]
+        for k in range(3):
+            one = prop.rollout(dyn, policy, tp.Gaussian(m0[k], S0[k]), 5, aug, [0, 1, 2])
+            for a, b in zip(states, one, strict=True):
+                torch.testing.assert_close(a.mean[k], b.mean, rtol=1e-10, atol=1e-12)
+                torch.testing.assert_close(a.cov[k], b.cov, rtol=1e-10, atol=1e-12)
+            Jk = sum(s.mean.sum() + s.var.sum() for s in one)
+            for t, gk in zip(
+                total, torch.autograd.grad(Jk, list(policy.parameters())), strict=True
+            ):
+                t += gk
+        for a, b in zip(grads, total, strict=True):
+            torch.testing.assert_close(a, b, rtol=1e-9, atol=1e-12)
 
 
 class _ConstantPolicy(torch.nn.Module):
@@ -266,3 +353,21 @@ def test_rollout_moment_matching_agrees_with_particles_over_steps():
     torch.testing.assert_close(mm[1].mean, pa[1].mean, atol=5e-3, rtol=0)
     torch.testing.assert_close(mm[1].cov, pa[1].cov, atol=2e-3, rtol=0)
     torch.testing.assert_close(mm[4].mean, pa[4].mean, atol=5e-2, rtol=0)
+
+
+def test_mixture_moments_match_monte_carlo():
+    means = torch.tensor([[-1.0, 0.5], [0.5, 0.0], [2.0, -1.0]])
+    covs = torch.stack([correlated_covariance(2, r, 0.3) for r in (0.5, -0.2, 0.8)])
+    mix = tp.distributions.mixture_moments(tp.Gaussian(means, covs))
+    g = torch.Generator().manual_seed(0)
+    N = 1_000_000
+    comp = tp.Gaussian(means, covs).sample(N // 3, generator=g).reshape(-1, 2)  # equal weights
+    torch.testing.assert_close(mix.mean, comp.mean(0), rtol=0, atol=5e-3)
+    torch.testing.assert_close(mix.cov, torch.cov(comp.T), rtol=0, atol=1e-2)
+    one = tp.Gaussian(means[0], covs[0])
+    assert tp.distributions.mixture_moments(one) is one
+
+
+def test_cache_bytes_must_be_non_negative():
+    with pytest.raises(ValueError, match="cache_bytes"):
+        tp.MomentMatching(cache_bytes=-1)

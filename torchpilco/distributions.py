@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
-__all__ = ["Gaussian", "Particles", "Prediction", "check_covariance"]
+__all__ = ["Gaussian", "Particles", "Prediction", "check_covariance", "mixture_moments"]
 
 
 def check_covariance(cov: Tensor, name: str = "cov", tol: float | None = None) -> None:
@@ -163,6 +163,27 @@ class Gaussian:
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}(dim={self.dim}, batch_shape={tuple(self.batch_shape)})"
+
+
+def mixture_moments(x: Gaussian) -> Gaussian:
+    """The Gaussian with the moments of the equal-weight mixture of a batch of Gaussians.
+
+    Args:
+        x: a Gaussian with mean `K x d` (``K`` components; a single Gaussian, mean
+            `d`, or :class:`Particles`, is returned as it is).
+
+    Returns:
+        ``N(m, S)`` with ``m = mean_k m_k`` (`d`) and ``S = mean_k (S_k + m_k m_k^T) - m m^T``
+        (`d x d`).
+    """
+    if isinstance(x, Particles) or x.mean.dim() == 1:
+        return x
+    if x.mean.dim() != 2:
+        raise ValueError(f"expected a mixture with mean `K x d`, got shape {tuple(x.mean.shape)}")
+    m = x.mean.mean(0)
+    dev = x.mean - m
+    S = x.cov.mean(0) + (dev.mT @ dev) / x.mean.shape[0]
+    return Gaussian(m, 0.5 * (S + S.mT), validate=False)
 
 
 class Particles(Gaussian):

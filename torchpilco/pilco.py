@@ -65,9 +65,10 @@ import torch
 from torch import Tensor, nn
 
 from torchpilco.costs.base import Cost
-from torchpilco.distributions import Gaussian, Particles
+from torchpilco.distributions import Gaussian, Particles, mixture_moments
 from torchpilco.models.gp_dynamics import FitConfig, GPDynamicsModel
 from torchpilco.propagation.base import Augmentation, Propagator
+from torchpilco.propagation.particles import ParticleSampling
 
 __all__ = ["PILCO", "PILCOConfig", "Episode", "OptimizationCrash", "CHECKPOINT_FILE"]
 
@@ -251,9 +252,12 @@ class PILCO:
         propagator: a :class:`~torchpilco.Propagator` (moment matching, particles,
             linearisation).
         horizon: ``T``, steps per trial and of the predictions.
-        initial_state: ``p(x_0)``, a Gaussian over the state (mean `D`); for the particle
-            propagator it may be :class:`~torchpilco.Particles` (its samples start
-            every rollout).
+        initial_state: ``p(x_0)``, a Gaussian over the state (mean `D`), or a batch of
+            ``K`` Gaussians (mean `K x D`) standing for their equal-weight mixture:
+            each component is propagated (vectorised, for the Gaussian propagators)
+            and the expected costs are averaged, the exact expected cost of the
+            mixture rollout. For the particle propagator it may be
+            :class:`~torchpilco.Particles` (its samples start every rollout).
         config: a :class:`PILCOConfig`.
         augment: optional state augmentation ``z = [x; phi(x)]`` (protocol
             :class:`~torchpilco.propagation.Augmentation`).
@@ -307,8 +311,18 @@ class PILCO:
             raise TypeError(f"cost must be a torchpilco Cost, got {type(cost).__name__}")
         if not isinstance(policy, nn.Module) or not _policy_params(policy):
             raise TypeError("policy must be an nn.Module with trainable parameters")
-        if not isinstance(initial_state, Gaussian) or initial_state.mean.dim() != 1:
-            raise TypeError("initial_state must be one torchpilco.Gaussian (mean `D`)")
+        if not isinstance(initial_state, Gaussian) or initial_state.mean.dim() not in (1, 2):
+            raise TypeError(
+                "initial_state must be a torchpilco.Gaussian with mean `D`, or a mixture "
+                "of K Gaussians with mean `K x D`"
+            )
+        if initial_state.mean.dim() == 2 and (
+            isinstance(initial_state, Particles) or isinstance(propagator, ParticleSampling)
+        ):
+            raise ValueError(
+                "a mixture initial_state (mean `K x D`) needs a Gaussian propagator; for "
+                "particles pass Particles drawn from the mixture instead"
+            )
         if initial_state.dim != self.state_dim:
             raise ValueError(
                 f"initial_state is {initial_state.dim}-dimensional but observations are "
@@ -496,7 +510,12 @@ class PILCO:
             validate=False,
         )
         expected = self.cost.expected(batch)
-        return states, expected.mean, expected.var
+        mean, var = expected.mean, expected.var
+        if mean.dim() == 2:  # `T+1 x K`: the equal-weight mixture's moments of c(x_t)
+            mix = mean.mean(-1)
+            var = (var + mean**2).mean(-1) - mix**2
+            mean = mix
+        return states, mean, var
 
     def objective(self) -> Tensor:
         """``J(theta) / (T+1)``: the predicted expected cost per time step (a scalar)."""
@@ -800,6 +819,7 @@ class PILCO:
         try:
             with torch.no_grad():
                 states, cm, cv = self.predict()
+            states = [mixture_moments(s) for s in states]
             return {
                 "state_mean": torch.stack([s.mean for s in states]).tolist(),
                 "state_std": torch.stack([s.var.clamp_min(0).sqrt() for s in states]).tolist(),

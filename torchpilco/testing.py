@@ -289,6 +289,8 @@ class PropagatorTestCase:
             methods; about ``num_mc / num_particles`` for particles).
         matches_moments: whether ``predict`` should reproduce the exact moments
             (False for approximations such as linearisation).
+        supports_batch: whether ``predict`` takes a batch of Gaussians (mean
+            `... x D~`) and must give, for each, what it gives for that one alone.
     """
 
     input_dim: int = 5
@@ -297,6 +299,7 @@ class PropagatorTestCase:
     num_mc: int = 1_000_000
     extra_se: float = 0.0
     matches_moments: bool = True
+    supports_batch: bool = True
 
     def create_propagator(self) -> Propagator:
         raise NotImplementedError
@@ -361,3 +364,26 @@ class PropagatorTestCase:
         bad = Gaussian(torch.zeros(D, dtype=torch.float32), torch.eye(D, dtype=torch.float32))
         with pytest.raises(TypeError, match="dtype"):
             self.create_propagator().predict(model, bad)
+
+    def test_batch_equals_one_at_a_time(self) -> None:
+        if not self.supports_batch:
+            return
+        model, x = self._model(), self._input()
+        D = self.input_dim
+        shift = 0.2 * torch.linspace(-1, 1, 6, dtype=x.dtype).reshape(2, 3, 1)
+        scale = torch.linspace(0.5, 1.5, 6, dtype=x.dtype).reshape(2, 3, 1, 1)
+        batch = Gaussian(x.mean + shift, scale * x.cov.expand(2, 3, D, D))
+        prop = self.create_propagator()
+        pred = prop.predict(model, batch)
+        E = self.output_dim
+        assert pred.mean.shape == (2, 3, E) and pred.cov.shape == (2, 3, E, E)
+        assert pred.cross_cov.shape == (2, 3, D, E)
+        for i in range(2):
+            for j in range(3):
+                one = prop.predict(model, Gaussian(batch.mean[i, j], batch.cov[i, j]))
+                for a, b in zip(
+                    (pred.mean, pred.cov, pred.cross_cov),
+                    (one.mean, one.cov, one.cross_cov),
+                    strict=True,
+                ):
+                    torch.testing.assert_close(a[i, j], b, rtol=1e-10, atol=1e-12)

@@ -18,9 +18,11 @@ Setup (all in :class:`PendulumConfig`):
   with the torque bound of 2 takes about that long), so three trials spend the
   10 s budget;
 * trials start where ``Pendulum-v1`` starts them (uniform angle, ``|thdot| <= 1``)
-  unless ``start = "down"``; the planning distribution ``p(x_0)`` is a narrow
-  Gaussian at the bottom (``x0 = "down"``, the hardest start) or, for particles,
-  particles of the reset distribution itself (``x0 = "uniform"``);
+  unless ``start = "down"``; the planning distribution ``p(x_0)`` covers that reset
+  distribution: for moment matching an equal-weight mixture of 8 Gaussians side by
+  side over the angle, all propagated at once (``x0 = "mixture"``), for particles
+  particles of the reset distribution itself (``x0 = "uniform"``); ``x0 = "down"`` plans
+  from a narrow Gaussian at the bottom instead (the hardest start);
 * success: the mean return of ``test_episodes`` standard ``Pendulum-v1`` episodes
   (200 steps, standard resets, not used as data) above ``solved_return``.
 """
@@ -64,14 +66,20 @@ class PendulumConfig:
         start: ``"uniform"`` (Gymnasium's reset) or ``"down"`` (hanging, ``start_std``).
         start_std: standard deviation of both coordinates for ``start = "down"``.
         x0: the planning distribution ``p(x_0)``: ``"auto"`` is ``"uniform"`` for the
-            particle propagator and ``"down"`` otherwise; ``"down"``, a Gaussian around the
+            particle propagator and ``"mixture"`` otherwise; ``"down"``, a Gaussian around the
             bottom ``[pi, 0]`` with the two stds below; ``"uniform"``, Gymnasium's own
             reset distribution (uniform angle, ``|thdot| <= 1``) as ``num_particles``
             fixed particles, for the particle propagator only; ``"matched"``, the
             Gaussian with that distribution's mean and covariance (``theta`` std
-            ``pi / sqrt 3``, ``thdot`` std ``1 / sqrt 3``), for moment matching.
+            ``pi / sqrt 3``, ``thdot`` std ``1 / sqrt 3``), for moment matching;
+            ``"mixture"``, ``x0_components`` Gaussians side by side over the angle
+            (the reset distribution's cells of width ``2 pi / K``, each with its
+            cell's angle variance and the reset's ``thdot`` variance 1/3), an
+            equal-weight mixture whose components are all propagated, for the
+            Gaussian propagators.
         x0_std_theta: std of the angle in the ``"down"`` ``p(x_0)``.
         x0_std_thdot: std of the angular velocity in the ``"down"`` ``p(x_0)``.
+        x0_components: components ``K`` of the ``"mixture"`` ``p(x_0)``.
         num_basis: RBF bases.
         policy_parametrization: ``"targets"`` (PILCO's pseudo-targets) or ``"weights"``
             (see :class:`~torchpilco.policies.RBFPolicy`).
@@ -103,6 +111,7 @@ class PendulumConfig:
     x0: str = "auto"
     x0_std_theta: float = 0.1
     x0_std_thdot: float = 0.1
+    x0_components: int = 8
     num_basis: int = 30
     policy_parametrization: str = "targets"
     cost_width: float = 0.5
@@ -199,7 +208,7 @@ def make_learner(config: PendulumConfig):
     )
     kind = config.x0
     if kind == "auto":
-        kind = "uniform" if config.propagator == "particles" else "down"
+        kind = "uniform" if config.propagator == "particles" else "mixture"
     if kind == "down":
         x0 = down
     elif kind == "uniform":
@@ -210,13 +219,27 @@ def make_learner(config: PendulumConfig):
         gx = torch.Generator().manual_seed(config.seed + 7919)
         u = torch.rand(config.num_particles, 2, generator=gx, dtype=dtype) * 2 - 1
         x0 = Particles(u * torch.tensor([math.pi, 1.0], dtype=dtype))
+    elif kind == "mixture":
+        if config.propagator == "particles":
+            raise ValueError("x0='mixture' is for the Gaussian propagators; use x0='uniform'")
+        K = config.x0_components
+        if K < 1:
+            raise ValueError(f"x0_components must be positive, got {K}")
+        width = 2 * math.pi / K
+        theta = -math.pi + width * (torch.arange(K, dtype=dtype) + 0.5)
+        x0 = Gaussian(
+            torch.stack([theta, torch.zeros(K, dtype=dtype)], -1),
+            torch.diag(torch.tensor([width**2 / 12, 1.0 / 3], dtype=dtype)).expand(K, 2, 2),
+        )
     elif kind == "matched":
         x0 = Gaussian(
             torch.zeros(2, dtype=dtype),
             torch.diag(torch.tensor([math.pi**2 / 3, 1.0 / 3], dtype=dtype)),
         )
     else:
-        raise ValueError(f"x0 must be 'auto', 'down', 'uniform' or 'matched', got {config.x0!r}")
+        raise ValueError(
+            f"x0 must be 'auto', 'down', 'uniform', 'mixture' or 'matched', got {config.x0!r}"
+        )
     # policy on [thdot, sin theta, cos theta], centres drawn from p(x0)
     policy = RBFPolicy(
         2,

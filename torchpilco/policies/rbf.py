@@ -65,8 +65,10 @@ def draw_states(
     """``num`` states to place RBF centres on.
 
     Args:
-        states: a Gaussian over the state (mean `state_dim`) to sample from, or
-            `n x state_dim` states to pick from (without replacement when ``n >= num``).
+        states: a Gaussian over the state (mean `state_dim`) to sample from, an
+            equal-weight mixture of ``K`` Gaussians (mean `K x state_dim`; the
+            components take turns), or `n x state_dim` states to pick from (without
+            replacement when ``n >= num``).
         num: how many.
         state_dim: ``D``.
         generator: random-number generator.
@@ -75,9 +77,14 @@ def draw_states(
         `num x D` states.
     """
     if isinstance(states, Gaussian):
-        if states.dim != state_dim or states.mean.dim() != 1:
-            raise ValueError(f"states must be one {state_dim}-dim Gaussian")
-        return states.sample(num, generator=generator)
+        if states.dim != state_dim or states.mean.dim() not in (1, 2):
+            raise ValueError(
+                f"states must be a {state_dim}-dim Gaussian (mean `{state_dim}` or `K x {state_dim}`)"
+            )
+        if states.mean.dim() == 1:
+            return states.sample(num, generator=generator)
+        K = states.mean.shape[0]
+        return states.sample(-(-num // K), generator=generator).reshape(-1, state_dim)[:num]
     if isinstance(states, Tensor):
         if states.dim() != 2 or states.shape[-1] != state_dim or states.shape[0] < 1:
             raise ValueError(f"states must be `n x {state_dim}`, got shape {tuple(states.shape)}")
@@ -122,22 +129,22 @@ def _rbf_gain(m: Tensor, S: Tensor, centres: Tensor, weights: Tensor, inv_l2: Te
     ``cov[x, u'] = C T`` without inverting ``S``.
 
     Args:
-        m: `D_in`, S: `D_in x D_in`, centres: `M x D_in`, weights: `M x F`,
+        m: `... x D_in`, S: `... x D_in x D_in`, centres: `M x D_in`, weights: `M x F`,
         inv_l2: `D_in` inverse squared widths.
 
     Returns:
-        `D_in x F`.
+        `... x D_in x F`.
     """
     D = m.shape[-1]
     sl = inv_l2.sqrt()
     # 1. B = sl S sl + I: (S + Lambda)^-1 = sl B^-1 sl and |S Lambda^-1 + I| = |B|
     B = sl.unsqueeze(-1) * S * sl.unsqueeze(-2) + torch.eye(D, dtype=m.dtype, device=m.device)
     LB = torch.linalg.cholesky(B)
-    v = (centres - m) * sl  # M x D
-    Bv = torch.cholesky_solve(v.mT, LB)  # D x M
+    v = (centres - m.unsqueeze(-2)) * sl  # ... x M x D
+    Bv = torch.cholesky_solve(v.mT, LB)  # ... x D x M
     # 2. q_i = |B|^-1/2 exp(-1/2 v_i^T B^-1 v_i)
-    logdet = 2 * LB.diagonal().log().sum()
-    q = torch.exp(-0.5 * (v.mT * Bv).sum(0) - 0.5 * logdet)  # M
+    logdet = 2 * LB.diagonal(dim1=-2, dim2=-1).log().sum(-1, keepdim=True)
+    q = torch.exp(-0.5 * (v.mT * Bv).sum(-2) - 0.5 * logdet)  # ... x M
     # 3. T = sl B^-1 sum_i v_i q_i w_i^T
     return sl.unsqueeze(-1) * (Bv @ (q.unsqueeze(-1) * weights))
 
@@ -301,8 +308,8 @@ class RBFPolicy(Policy):
         """Exact moments of the action for a Gaussian state.
 
         Args:
-            x: state Gaussian, mean `... x D`, cov `... x D x D` (a batch is handled
-                one Gaussian at a time).
+            x: state Gaussian, mean `... x D`, cov `... x D x D` (a batch is
+                vectorised).
 
         Returns:
             Prediction with mean `... x F`, cov `... x F x F` and cross_cov
@@ -312,8 +319,6 @@ class RBFPolicy(Policy):
             approximation otherwise).
         """
         _check_state(self, x, self.centres)
-        if x.mean.dim() > 1:
-            return self._predict_batch(x)
         F = self.action_dim
         inv_l2 = torch.exp(-2.0 * self.log_lengthscales)
         # 1. the network's input: the state, or its moment-matched features
@@ -339,21 +344,6 @@ class RBFPolicy(Policy):
         pre = Prediction(mean, cov, cross)
         # 4. the saturation
         return pre if self.max_action is None else _saturate(pre, self.max_action)
-
-    def _predict_batch(self, x: Gaussian) -> Prediction:
-        batch = x.batch_shape
-        means = x.mean.reshape(-1, self.state_dim)
-        covs = x.cov.reshape(-1, self.state_dim, self.state_dim)
-        preds = [
-            self.predict(Gaussian(mi, Si, validate=False))
-            for mi, Si in zip(means, covs, strict=True)
-        ]
-        F, D = self.action_dim, self.state_dim
-        return Prediction(
-            torch.stack([p.mean for p in preds]).reshape(*batch, F),
-            torch.stack([p.cov for p in preds]).reshape(*batch, F, F),
-            torch.stack([p.cross_cov for p in preds]).reshape(*batch, D, F),
-        )
 
     def extra_repr(self) -> str:
         bound = None if self.max_action is None else self.max_action.tolist()

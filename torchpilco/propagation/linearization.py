@@ -82,6 +82,18 @@ class Linearization(Propagator):
     ) -> Gaussian:
         if not self.linearize_policy:
             return super().step(model, policy, x, augment, policy_dims)
+        if x.mean.dim() > 1:  # a batch: one Jacobian per Gaussian
+            flat = [
+                self.step(model, policy, Gaussian(m, S, validate=False), augment, policy_dims)
+                for m, S in zip(
+                    x.mean.reshape(-1, x.dim), x.cov.reshape(-1, x.dim, x.dim), strict=True
+                )
+            ]
+            return Gaussian(
+                torch.stack([s.mean for s in flat]).reshape(x.mean.shape),
+                torch.stack([s.cov for s in flat]).reshape(x.cov.shape),
+                validate=False,
+            )
         D = x.dim
 
         # the whole step x -> Delta(x) = m_f([z(x); pi(z_p(x))]), linearised at the mean
