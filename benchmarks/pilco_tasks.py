@@ -183,6 +183,35 @@ def plot(found, args, path: str) -> None:
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
+    if "pendulum" in args.tasks:
+        _plot_pendulum_returns(found, args, path.replace(".png", "_pendulum_returns.png"))
+
+
+def _plot_pendulum_returns(found, args, path: str) -> None:
+    """Pendulum-v1's success measure: the mean test return per seed against the data."""
+    import matplotlib.pyplot as plt
+
+    props = [p for p in args.propagators if found.get(("pendulum", p))]
+    if not props:
+        return
+    fig, axes = plt.subplots(1, len(props), figsize=(5 * len(props), 3.6), squeeze=False)
+    for ax, prop in zip(axes[0], props, strict=True):
+        runs = found[("pendulum", prop)]
+        solved = 0
+        for r in runs:
+            x = r["learning_curve"]["data_seconds_after"]
+            y = r["test_mean_returns"]
+            ok = bool(y) and y[-1] > -200.0
+            solved += ok
+            ax.plot(x, y, "-o", ms=3, color="tab:green" if ok else "tab:red", alpha=0.7)
+        ax.axhline(-200.0, color="k", lw=0.8, ls="--")
+        ax.axvline(BUDGETS["pendulum"], color="gray", lw=0.8)
+        ax.set_title(f"{prop}: {solved}/{len(runs)} seeds above -200")
+        ax.set_xlabel("total seconds of data (trial included)")
+        ax.set_ylabel("mean test return (10 episodes)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
 
 
 def main(argv=None) -> int:

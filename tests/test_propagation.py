@@ -264,6 +264,9 @@ def test_pair_moments_batched_and_chunked_gradcheck(model, cache_bytes, monkeypa
             torch.testing.assert_close(E2[i, j], e, rtol=1e-12, atol=1e-13)
             torch.testing.assert_close(tr[i, j], t, rtol=1e-12, atol=1e-13)
     assert torch.autograd.gradcheck(f, (m, S))
+    # one covariance for a batch of means (broadcast): gradients summed back to its shape
+    S1 = x.cov.clone().requires_grad_(True)
+    assert torch.autograd.gradcheck(f, (m, S1))
 
 
 def test_batched_rollout_with_rbf_policy_equals_one_at_a_time():

@@ -159,11 +159,13 @@ def _frob(Q: Tensor, M: Tensor) -> Tensor:
     return (Q.reshape(K, B, n * n) @ M.reshape(K, n * n, 1)).squeeze(-1)
 
 
-def _flatten(m: Tensor, S: Tensor) -> tuple[Tensor, Tensor]:
-    """`B x D` and symmetrised `B x D x D` views of a `...` batch of inputs."""
+def _flatten(m: Tensor, S: Tensor) -> tuple[Tensor, Tensor, torch.Size]:
+    """`B x D` and symmetrised `B x D x D` views of a `...` batch of inputs (broadcast
+    against each other), and the batch shape ``...``."""
     D = m.shape[-1]
+    batch = torch.broadcast_shapes(m.shape[:-1], S.shape[:-2])
     S = 0.5 * (S + S.mT)
-    return m.reshape(-1, D), S.expand(*m.shape[:-1], D, D).reshape(-1, D, D)
+    return m.expand(*batch, D).reshape(-1, D), S.expand(*batch, D, D).reshape(-1, D, D), batch
 
 
 def _pair_moments_plain(
@@ -177,8 +179,8 @@ def _pair_moments_plain(
 ) -> tuple[Tensor, Tensor]:
     """``E2_ab = beta_a^T Q_ab beta_b`` (`... x E x E`) and ``tr(iK_a Q_aa)`` (`... x E`),
     plain autograd (no chunking: for small ``n``, e.g. a policy's centres)."""
-    E, batch = beta.shape[0], m.shape[:-1]
-    m2, S2 = _flatten(m, S)
+    E = beta.shape[0]
+    m2, S2, batch = _flatten(m, S)
     a, b = _pairs(E, m.device)
     Q = _q(_pair_factors(m2, S2, X, iL, alpha2, a, b))  # P x B x n x n
     v = (Q @ beta[b].unsqueeze(-2).unsqueeze(-1)).squeeze(-1)  # P x B x n
@@ -209,8 +211,7 @@ class PairMoments(torch.autograd.Function):
 
     @staticmethod
     def forward(ctx, m, S, X, beta, iL, alpha2, iK, cache_bytes=0):  # type: ignore[override]
-        batch = m.shape[:-1]
-        m2, S2 = _flatten(m, S)
+        m2, S2, batch = _flatten(m, S)
         E, n = beta.shape
         B = m2.shape[0]
         a_all, b_all = _pairs(E, m.device)
@@ -234,7 +235,7 @@ class PairMoments(torch.autograd.Function):
         E2 = E2 + torch.triu(E2, 1).mT
         ctx.save_for_backward(m2, S2, X, beta, iL, alpha2, iK)
         ctx.cache = cache if keep else None
-        ctx.batch = batch
+        ctx.batch, ctx.m_shape, ctx.S_shape = batch, m.shape, S.shape
         return E2.reshape(*batch, E, E), tr.reshape(*batch, E)
 
     @staticmethod
@@ -298,8 +299,10 @@ class PairMoments(torch.autograd.Function):
             Rt = eye - sCs @ S[bs]  # (I + Lambda S)^-1
             gS[bs] += (0.5 * Rt @ Z @ Rt.mT).sum(0) - 0.5 * (psum[..., None, None] * sCs).sum(0)
         gS = 0.5 * (gS + gS.mT)
-        batch = ctx.batch
-        return gm.reshape(*batch, D), gS.reshape(*batch, D, D), None, None, None, None, None, None
+        # back to the inputs' own shapes (summed over the dimensions they were broadcast in)
+        gm = gm.reshape(*ctx.batch, D).sum_to_size(ctx.m_shape)
+        gS = gS.reshape(*ctx.batch, D, D).sum_to_size(ctx.S_shape)
+        return gm, gS, None, None, None, None, None, None
 
 
 def se_moments(
