@@ -8,8 +8,8 @@ Targets (issue "Policy search ... proven on swing-up tasks"):
   most 10 s of interaction data;
 
 each for moment matching and for particles. For ``Pendulum-v1`` moment matching
-plans from a narrow Gaussian at the bottom (the hardest start), particles from
-particles of the environment's own uniform reset distribution (``x0 = "auto"``);
+plans from a mixture of 8 Gaussians over the environment's uniform reset
+distribution, particles from particles of that distribution (``x0 = "auto"``);
 the trials start from Gymnasium's resets in both. Every run stops at its first success
 or when the data budget is spent. Runs resume from their checkpoints, so an
 interrupted benchmark continues where it stopped when started again with the same
@@ -23,7 +23,9 @@ Usage::
     python benchmarks/pilco_tasks.py --report-only                   # table of what is done
 
 Prints a table (success rate, seconds of data at success, wall time per
-iteration) and writes ``results.json`` and ``learning_curves.png`` into ``--out``.
+iteration) and writes ``results.json`` and ``learning_curves.png`` (for
+``Pendulum-v1`` also ``learning_curves_pendulum_returns.png``, the test returns) into
+``--out``.
 """
 
 from __future__ import annotations

@@ -131,8 +131,25 @@ def _step_fn(impl, model, Din, E):
 
 # glibc's malloc raises its mmap threshold after large frees and then keeps freed
 # blocks resident; a fixed threshold returns every large block to the system on free,
-# so that resident memory before a pass is what the pass starts from
-_WORKER_ENV = {**os.environ, "MALLOC_MMAP_THRESHOLD_": str(128 * 1024)}
+# so that resident memory before a pass is what the pass starts from. It also makes
+# every large allocation a fresh mmap (slower), so the memory figure comes from a run
+# of its own with that setting and the times from a run without it.
+_MEMORY_ENV = {**os.environ, "MALLOC_MMAP_THRESHOLD_": str(128 * 1024)}
+
+
+def _run_worker(cmd: list[str]) -> dict:
+    """Times from a plain run of the worker ``cmd``, peak memory from a second run."""
+    out = {}
+    for env in (None, _MEMORY_ENV):
+        res = subprocess.run(cmd, capture_output=True, text=True, check=False, env=env)
+        if res.returncode != 0:
+            return {"error": (res.stderr.strip().splitlines() or ["killed"])[-1]}
+        r = json.loads(res.stdout.strip().splitlines()[-1])
+        if env is None:
+            out = r
+        else:
+            out["peak_bytes"] = r["peak_bytes"]
+    return out
 
 
 def _rss_bytes() -> int:
@@ -245,10 +262,7 @@ def objective_worker(D: int, n: int, repeats: int, propagator: str = "moment_mat
 def _spawn_objective(D, n, repeats, propagator) -> dict:
     cmd = [sys.executable, __file__, "--objective-worker", str(D), str(n), propagator]
     cmd += ["--repeats", str(repeats)]
-    res = subprocess.run(cmd, capture_output=True, text=True, check=False, env=_WORKER_ENV)
-    if res.returncode != 0:
-        return {"error": (res.stderr.strip().splitlines() or ["killed"])[-1]}
-    return json.loads(res.stdout.strip().splitlines()[-1])
+    return _run_worker(cmd)
 
 
 def print_objective_table(repeats: int, propagators: list[str]) -> list[dict]:
@@ -278,10 +292,7 @@ def print_objective_table(repeats: int, propagators: list[str]) -> list[dict]:
 def _spawn(impl, n, Din, E, mode, steps, repeats) -> dict:
     cmd = [sys.executable, __file__, "--worker", impl, str(n), str(Din), str(E), mode, str(steps)]
     cmd += ["--repeats", str(repeats)]
-    res = subprocess.run(cmd, capture_output=True, text=True, check=False, env=_WORKER_ENV)
-    if res.returncode != 0:
-        return {"error": (res.stderr.strip().splitlines() or ["killed"])[-1]}
-    return json.loads(res.stdout.strip().splitlines()[-1])
+    return _run_worker(cmd)
 
 
 def _fmt_t(t):
