@@ -174,6 +174,13 @@ def test_mirror_policy_is_symmetric_and_exact(parametrization):
     p = pi.predict(s)
     (p.mean.sum() + p.cov.sum()).backward()
     assert all(torch.isfinite(q.grad).all() and q.grad.abs().max() > 0 for q in pi.parameters())
+    # a batch of states (a mixture p(x_0)) in one call, as one at a time
+    sb = Gaussian(torch.stack([s.mean, -s.mean]), torch.stack([s.cov, 2 * s.cov]))
+    pb = pi.predict(sb)
+    assert pb.mean.shape == (2, 1) and pb.cross_cov.shape == (2, 4, 1)
+    p1 = pi.predict(Gaussian(sb.mean[1], sb.cov[1]))
+    for a, b in zip((pb.mean, pb.cov, pb.cross_cov), (p1.mean, p1.cov, p1.cross_cov), strict=True):
+        torch.testing.assert_close(a[1], b, rtol=1e-10, atol=1e-12)
     with pytest.raises(ValueError, match="parametrization"):
         cg.MirrorRBFPolicy(4, parametrization="alphas")
 

@@ -506,7 +506,7 @@ class MirrorRBFPolicy(Policy):
         return saturate_points(torch.exp(-0.5 * d2) @ w, self.max_action)
 
     def predict(self, x):
-        """Exact moments of the torque for a Gaussian state (mean `4`)."""
+        """Exact moments of the torque for a Gaussian state (mean `... x 4`, a batch vectorised)."""
         c, w, inv_l2 = self._full()
         one = torch.ones(1, dtype=x.mean.dtype, device=x.mean.device)
         mean, cov, cross = se_moments(x.mean, x.cov, c, w.mT, inv_l2.unsqueeze(0), one, None)
