@@ -26,6 +26,7 @@ Usage::
 
     python benchmarks/propagation.py            # the full table (about 10 minutes on 2 cores)
     python benchmarks/propagation.py --quick    # the smallest configuration only
+    python benchmarks/propagation.py --recompute  # the layer without keeping Q (cache_bytes=0)
 """
 
 from __future__ import annotations
@@ -110,7 +111,7 @@ def _step_fn(impl, model, Din, E):
     c = model.cache
     F = Din - E
     u0 = torch.zeros(F)
-    mm = tp.MomentMatching()
+    mm = tp.MomentMatching(cache_bytes=0) if impl == "custom_recompute" else tp.MomentMatching()
 
     def predict(m, S):
         if impl == "plain":
@@ -314,6 +315,11 @@ def main(argv=None) -> None:
     p.add_argument(
         "--propagators", default="moment_matching", help="comma-separated, for the objective table"
     )
+    p.add_argument(
+        "--recompute",
+        action="store_true",
+        help="the layer with cache_bytes=0 (Q always recomputed in backward) in the table",
+    )
     p.add_argument("--repeats", type=int, default=3)
     p.add_argument("--json", help="also write the results to this JSON file")
     args = p.parse_args(argv)
@@ -336,7 +342,8 @@ def main(argv=None) -> None:
     todo = [(c, mode) for c in configs for mode in ("single", "chain")]
     for (n, Din, E), mode in tqdm(todo, desc="benchmark"):
         repeats = args.repeats if (mode == "single" or n * E < 5000) else 1
-        custom = _spawn("custom", n, Din, E, mode, CHAIN, repeats)
+        impl = "custom_recompute" if args.recompute else "custom"
+        custom = _spawn(impl, n, Din, E, mode, CHAIN, repeats)
         plain_steps = CHAIN
         if mode == "chain":
             per_step = 6 * E * E * n * n * 8
