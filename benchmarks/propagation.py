@@ -139,17 +139,14 @@ _MEMORY_ENV = {**os.environ, "MALLOC_MMAP_THRESHOLD_": str(128 * 1024)}
 
 
 def _run_worker(cmd: list[str]) -> dict:
-    """Times from a plain run of the worker ``cmd``, peak memory from a second run."""
+    """Times from a plain run of the worker ``cmd``, peak memory from a second run
+    (``--memory-only``: its first forward + backward pass, no timings)."""
     out = {}
-    for env in (None, _MEMORY_ENV):
-        res = subprocess.run(cmd, capture_output=True, text=True, check=False, env=env)
+    for args, env in (([], None), (["--memory-only"], _MEMORY_ENV)):
+        res = subprocess.run(cmd + args, capture_output=True, text=True, check=False, env=env)
         if res.returncode != 0:
             return {"error": (res.stderr.strip().splitlines() or ["killed"])[-1]}
-        r = json.loads(res.stdout.strip().splitlines()[-1])
-        if env is None:
-            out = r
-        else:
-            out["peak_bytes"] = r["peak_bytes"]
+        out.update(json.loads(res.stdout.strip().splitlines()[-1]))
     return out
 
 
@@ -158,7 +155,9 @@ def _rss_bytes() -> int:
         return int(f.read().split()[1]) * resource.getpagesize()
 
 
-def worker(impl: str, n: int, Din: int, E: int, mode: str, steps: int, repeats: int) -> dict:
+def worker(
+    impl: str, n: int, Din: int, E: int, mode: str, steps: int, repeats: int, memory_only: bool
+) -> dict:
     torch.set_default_dtype(torch.float64)
     model = _model(n, Din, E)
     predict, step = _step_fn(impl, model, Din, E)
@@ -190,6 +189,8 @@ def worker(impl: str, n: int, Din: int, E: int, mode: str, steps: int, repeats: 
     base = _rss_bytes()
     run(True)  # the memory figure: this first forward + backward pass's peak over base
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+    if memory_only:
+        return {"peak_bytes": max(0, peak - base)}
     out = {}
     for backward in (False, True):
         times = []
@@ -202,14 +203,15 @@ def worker(impl: str, n: int, Din: int, E: int, mode: str, steps: int, repeats: 
                     run(False)
             times.append(time.perf_counter() - t0)
         out["fwd_bwd" if backward else "fwd"] = sorted(times)[len(times) // 2]
-    out["peak_bytes"] = max(0, peak - base)
     return out
 
 
 OBJECTIVE_CONFIGS = [(4, 200), (8, 450)]
 
 
-def objective_worker(D: int, n: int, repeats: int, propagator: str = "moment_matching") -> dict:
+def objective_worker(
+    D: int, n: int, repeats: int, propagator: str = "moment_matching", memory_only: bool = False
+) -> dict:
     """Time ``J(theta) = sum_t E[c(x_t)]`` over a 40-step rollout, and its gradient."""
     import torchpilco as tp
 
@@ -240,6 +242,8 @@ def objective_worker(D: int, n: int, repeats: int, propagator: str = "moment_mat
     base = _rss_bytes()
     J().backward()
     peak = max(0, resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024 - base)
+    if memory_only:
+        return {"peak_bytes": peak}
     with torch.no_grad():
         J()
     out = {}
@@ -255,7 +259,6 @@ def objective_worker(D: int, n: int, repeats: int, propagator: str = "moment_mat
                     J()
             times.append(time.perf_counter() - t0)
         out["fwd_bwd" if backward else "fwd"] = sorted(times)[len(times) // 2]
-    out["peak_bytes"] = peak
     out["num_policy_parameters"] = policy.num_parameters
     return out
 
@@ -321,15 +324,17 @@ def main(argv=None) -> None:
         help="the layer with cache_bytes=0 (Q always recomputed in backward) in the table",
     )
     p.add_argument("--repeats", type=int, default=3)
+    p.add_argument("--memory-only", action="store_true", help=argparse.SUPPRESS)
     p.add_argument("--json", help="also write the results to this JSON file")
     args = p.parse_args(argv)
     if args.worker:
         impl, n, Din, E, mode, steps = args.worker
-        print(json.dumps(worker(impl, int(n), int(Din), int(E), mode, int(steps), args.repeats)))
+        r = worker(impl, int(n), int(Din), int(E), mode, int(steps), args.repeats, args.memory_only)
+        print(json.dumps(r))
         return
     if args.objective_worker:
         D, n, prop = args.objective_worker
-        print(json.dumps(objective_worker(int(D), int(n), args.repeats, prop)))
+        print(json.dumps(objective_worker(int(D), int(n), args.repeats, prop, args.memory_only)))
         return
     if args.objective:
         print_objective_table(args.repeats, args.propagators.split(","))

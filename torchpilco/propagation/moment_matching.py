@@ -284,9 +284,8 @@ class PairMoments(torch.autograd.Function):
                 Pnu[:nd] += H @ nu
             psum = r.sum(-1)  # K x B'
             # 2. zsum = sum_ij P_ij z_ij;  d log Q_ij / dm = z_ij - Lambda_ab T z_ij
-            zsum = iLa * (r.unsqueeze(-2) @ nu).squeeze(-2) + iLb * (c.unsqueeze(-2) @ nu).squeeze(
-                -2
-            )
+            rnu, cnu = (torch.stack([r, c], -2) @ nu).unbind(-2)  # r^T nu, c^T nu
+            zsum = iLa * rnu + iLb * cnu
             gm[bs] += (zsum - lam * (zsum.unsqueeze(-2) @ T).squeeze(-2)).sum(0)
             # 3. Z = sum_ij P_ij z_ij z_ij^T, from n x D products only
             NPN = nu.mT @ Pnu  # K x B' x D x D, nu^T P nu
