@@ -1,0 +1,105 @@
+"""Does the compass gait's cost rank a walk above what PILCO learns instead?
+
+PILCO minimises the expected cost over its horizon, so it can only learn to walk if a walk
+costs less over that horizon than the alternatives it finds. This script measures, on
+the true walker from 5 test starts, the cost per time step over horizons of 2, 3 and 5 s
+of three behaviours:
+
+* ``reference``: the hand-made :func:`~torchpilco.experiments.compass_gait.reference_controller`
+  (17 steps, 3.1-3.5 m in 10 s; ``dt = 0.1`` s);
+* ``learned``: the final policy of a finished run (``--run DIR``, e.g. a shuffle of short
+  steps that falls after about 4 s), with that run's settings (``--run-set KEY=VALUE``);
+* ``zero``: zero torque (one vault over the stance foot, then a fall);
+
+for the cost variants of :func:`~torchpilco.experiments.compass_gait.make_cost`
+(``velocity_term`` soft_or or stance_weighted in left/right coordinates, and the
+stance/swing cost on the stance/swing states of the same walks) over a grid of
+``velocity_weight``, ``target_speed`` and ``velocity_width``. A fallen walker pays 1 per
+missing step, as in the learning curve.
+
+Usage::
+
+    torchpilco compass-gait --out runs/cg_dt005 --set dt=0.05 --iterations 10
+    python benchmarks/compass_gait_cost_ranking.py --run runs/cg_dt005 --run-set dt=0.05
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import itertools
+
+import numpy as np
+import torch
+
+from torchpilco.experiments import compass_gait as cg
+
+
+def _config(pairs: list[str], **kwargs) -> cg.CompassGaitConfig:
+    fields = {f.name for f in dataclasses.fields(cg.CompassGaitConfig)}
+    base = cg.CompassGaitConfig()
+    for kv in pairs:
+        key, value = kv.split("=", 1)
+        if key not in fields:
+            raise SystemExit(f"unknown setting {key!r}")
+        kwargs[key] = type(getattr(base, key))(value)
+    return cg.CompassGaitConfig(**kwargs)
+
+
+def main(argv=None) -> None:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--run", required=True, help="output directory of a finished run")
+    p.add_argument("--run-set", action="append", default=[], metavar="KEY=VALUE")
+    p.add_argument("--starts", type=int, default=5)
+    args = p.parse_args(argv)
+    torch.set_default_dtype(torch.float64)
+    torch.set_num_threads(1)
+
+    ref_cfg = cg.CompassGaitConfig(progress=False)
+    env = cg.make_env(ref_cfg)
+    run_cfg = _config(args.run_set, out=args.run, progress=False, recording="none").effective()
+    learner = cg.make_learner(run_cfg)
+    learner.resume(args.run)
+    run_env = cg.make_env(run_cfg)
+    seeds = [ref_cfg.test_seed + i for i in range(args.starts)]
+    walks = {
+        "reference": ([cg.walk(env, None, 10.0, seed=s, swing_torque=cg.reference_controller) for s in seeds], 0.1),
+        "learned": ([cg.walk(run_env, cg._policy_fn(learner), 10.0, seed=s) for s in seeds], run_cfg.dt),
+        "zero": ([cg.walk(env, None, 10.0, seed=s) for s in seeds], 0.1),
+    }  # fmt: skip
+    for name, (ws, _) in walks.items():
+        print(
+            f"{name:>9}: steps {[w['num_steps'] for w in ws]}, distance "
+            f"{[round(w['distance'], 2) for w in ws]} m, walked {[round(w['time'], 1) for w in ws]} s"
+        )
+    print()
+    horizons = (2.0, 3.0, 5.0)
+    print(
+        f"{'cost':>15} {'w_v':>4} {'v*':>4} {'b':>4} | "
+        + " | ".join(f"H={h:g} s: ref / learned / zero" for h in horizons)
+    )
+    variants = [("left_right", "soft_or"), ("left_right", "stance_weighted"), ("stance_swing", "")]
+    for (coords, term), w, v, b in itertools.product(
+        variants, (1.0, 3.0), (0.3, 0.6, 1.0), (0.3, 0.6)
+    ):
+        kw = dict(coordinates=coords, velocity_weight=w, target_speed=v, velocity_width=b)
+        if term:
+            kw["velocity_term"] = term
+        cost = cg.make_cost(cg.CompassGaitConfig(**kw))
+        key = "states" if coords == "left_right" else "states_stance_swing"
+        cells = []
+        for h in horizons:
+            vals = []
+            for name in ("reference", "learned", "zero"):
+                ws, dt = walks[name]
+                T = int(round(h / dt))
+                vals.append(np.mean([cg.trajectory_cost(cost, np.asarray(x[key]), T) for x in ws]))
+            cells.append(" / ".join(f"{x:.3f}" for x in vals))
+        print(
+            f"{term or coords:>15} {w:>4g} {v:>4g} {b:>4g} | "
+            + " | ".join(f"{c:>27}" for c in cells)
+        )
+
+
+if __name__ == "__main__":
+    main()
