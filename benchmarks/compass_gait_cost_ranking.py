@@ -28,6 +28,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import itertools
+from typing import Any
 
 import numpy as np
 import torch
@@ -82,7 +83,9 @@ def main(argv=None) -> None:
     for (coords, term), w, v, b in itertools.product(
         variants, (1.0, 3.0), (0.3, 0.6, 1.0), (0.3, 0.6)
     ):
-        kw = dict(coordinates=coords, velocity_weight=w, target_speed=v, velocity_width=b)
+        kw: dict[str, Any] = dict(
+            coordinates=coords, velocity_weight=w, target_speed=v, velocity_width=b
+        )
         if term:
             kw["velocity_term"] = term
         cost = cg.make_cost(cg.CompassGaitConfig(**kw))

@@ -69,8 +69,8 @@ def measure(dt: float, coordinates: str, train_seconds: float, seed: int) -> dic
     model.fit()
     fit_s = time.perf_counter() - t0
     with torch.no_grad():
-        mean, _ = model.posterior(torch.as_tensor(Xte))
-    mean = mean.numpy()
+        mean_t, _ = model.posterior(torch.as_tensor(Xte))
+    mean = mean_t.numpy()
     if mean.shape[0] != len(Yte):
         mean = mean.T
     err = (mean - Yte) / Yte.std(0)
