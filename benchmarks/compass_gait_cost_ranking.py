@@ -33,18 +33,8 @@ from typing import Any
 import numpy as np
 import torch
 
+from torchpilco.cli import build_config
 from torchpilco.experiments import compass_gait as cg
-
-
-def _config(pairs: list[str], **kwargs) -> cg.CompassGaitConfig:
-    fields = {f.name for f in dataclasses.fields(cg.CompassGaitConfig)}
-    base = cg.CompassGaitConfig()
-    for kv in pairs:
-        key, value = kv.split("=", 1)
-        if key not in fields:
-            raise SystemExit(f"unknown setting {key!r}")
-        kwargs[key] = type(getattr(base, key))(value)
-    return cg.CompassGaitConfig(**kwargs)
 
 
 def main(argv=None) -> None:
@@ -58,7 +48,13 @@ def main(argv=None) -> None:
 
     ref_cfg = cg.CompassGaitConfig(progress=False)
     env = cg.make_env(ref_cfg)
-    run_cfg = _config(args.run_set, out=args.run, progress=False, recording="none").effective()
+    overrides = dict(kv.partition("=")[::2] for kv in args.run_set)
+    run_cfg = dataclasses.replace(
+        build_config(cg.CompassGaitConfig, overrides),
+        out=args.run,
+        progress=False,
+        recording="none",
+    ).effective()
     learner = cg.make_learner(run_cfg)
     learner.resume(args.run)
     run_env = cg.make_env(run_cfg)

@@ -30,9 +30,7 @@ import numpy as np
 import torch
 
 from torchpilco.experiments import compass_gait as cg
-from torchpilco.models.gp_dynamics import GPDynamicsModel
-
-_MIRROR = np.array([[0, 1, 0, 0], [1, 0, 0, 0], [0, 0, 0, 1], [0, 0, 1, 0]], dtype=np.float64)
+from torchpilco.models.gp_dynamics import FitConfig, GPDynamicsModel
 
 
 def transitions(env, seconds: float, first_seed: int, dt: float, rng: np.random.Generator):
@@ -61,12 +59,13 @@ def measure(dt: float, coordinates: str, train_seconds: float, seed: int) -> dic
     # separate noise streams: the held-out set does not depend on the amount of training data
     Xtr, Ytr, s_tr = transitions(env, train_seconds, 0, dt, np.random.default_rng(seed))
     Xte, Yte, s_te = transitions(env, 30.0, 1000, dt, np.random.default_rng(seed + 1))
-    if coordinates == "left_right":  # the experiment's mirrored data
-        Xm = np.hstack([Xtr[:, :4] @ _MIRROR.T, -Xtr[:, 4:]])
-        Xtr, Ytr = np.vstack([Xtr, Xm]), np.vstack([Ytr, Ytr @ _MIRROR.T])
+    if coordinates == "left_right":  # the experiment's mirrored data (legs swapped, -u)
+        idx = list(cg.MIRROR)
+        Xm = np.hstack([Xtr[:, idx], -Xtr[:, 4:]])
+        Xtr, Ytr = np.vstack([Xtr, Xm]), np.vstack([Ytr, Ytr[:, idx]])
     t0 = time.perf_counter()
     model = GPDynamicsModel(torch.as_tensor(Xtr), torch.as_tensor(Ytr))
-    model.fit()
+    model.fit(FitConfig(max_iter=cfg.fit_max_iter))  # the experiment's fit
     fit_s = time.perf_counter() - t0
     with torch.no_grad():
         mean_t, _ = model.posterior(torch.as_tensor(Xte))
