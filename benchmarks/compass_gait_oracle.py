@@ -1,0 +1,250 @@
+"""Policy search on the compass gait with the *true* dynamics as the model.
+
+The compass gait loop fails to learn a walk (docs/compass_gait_experiment.md). This
+script asks whether that is the learned model's fault: it replaces the GP by the
+walker's own equations (a differentiable torch port of
+:mod:`walkers.compass_gait`: RK4 substeps of the swing phase, the heel-strike guard
+and impact map, a frozen state after a fall) and optimises the experiment's policy
+with the particle propagator and L-BFGS, exactly as an iteration of the loop does,
+but with no model error at all. Stance/swing coordinates (the true dynamics need
+the stance leg, which the left/right state leaves implicit).
+
+If the policy found this way walks, the GP is what stands between the loop and a
+walk; if it shuffles or falls, the cost, the horizon or the optimiser is.
+
+Usage::
+
+    python benchmarks/compass_gait_oracle.py --horizon 3 --seeds 0,1
+    python benchmarks/compass_gait_oracle.py --horizon 5 --set velocity_weight=2
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import time
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from torchpilco.cli import build_config
+from torchpilco.distributions import Gaussian
+from torchpilco.experiments import compass_gait as cg
+from walkers.compass_gait import CompassGaitParams
+
+
+class TrueCompassGait:
+    """The walker's one-step map as a deterministic "model" for :class:`ParticleSampling`.
+
+    ``posterior(xu)`` returns ``(x_{t+1} - x_t, 0)`` for `N x 5` rows ``[x; u]`` of the
+    stance/swing state and the hip torque held over ``dt``.
+
+    Args:
+        params: the walker.
+        dt: control period (s).
+        substeps: RK4 steps per control period (the guard is checked after each).
+    """
+
+    input_dim = 5
+    dtype = torch.float64
+
+    def __init__(self, params: CompassGaitParams, dt: float, substeps: int = 10) -> None:
+        self.p, self.dt, self.substeps = params, dt, substeps
+        self.noise_var = torch.zeros(4, dtype=self.dtype)
+
+    def _rhs(self, y: Tensor, u: Tensor) -> Tensor:
+        p = self.p
+        th_st, th_sw, d_st, d_sw = y.unbind(-1)
+        m11 = (p.m_h + p.m) * p.l**2 + p.m * p.a**2
+        mlb = p.m * p.l * p.b
+        m22 = p.m * p.b**2
+        m12 = -mlb * torch.cos(th_sw - th_st)
+        s = torch.sin(th_st - th_sw)
+        r1 = -u + mlb * d_sw**2 * s + (p.m_h * p.l + p.m * (p.a + p.l)) * p.g * torch.sin(th_st)
+        r2 = u - mlb * d_st**2 * s - p.m * p.b * p.g * torch.sin(th_sw)
+        det = m11 * m22 - m12**2
+        return torch.stack(
+            [d_st, d_sw, (m22 * r1 - m12 * r2) / det, (m11 * r2 - m12 * r1) / det], -1
+        )
+
+    def _impact(self, y: Tensor) -> Tensor:
+        p = self.p
+        th_st, th_sw, d_st, d_sw = y.unbind(-1)
+        c = torch.cos(th_sw - th_st)
+        mab = p.m * p.a * p.b
+        h1 = -mab * d_sw + (-mab + (p.m_h * p.l**2 + 2.0 * p.m * p.a * p.l) * c) * d_st
+        h2 = -mab * d_st
+        qp11 = p.m * p.b * (p.b - p.l * c)
+        qp12 = p.m * p.l * (p.l - p.b * c) + p.m * p.a**2 + p.m_h * p.l**2
+        qp21 = p.m * p.b**2
+        qp22 = -p.m * p.b * p.l * c
+        det = qp11 * qp22 - qp12 * qp21
+        return torch.stack(
+            [th_sw, th_st, (qp11 * h2 - qp21 * h1) / det, (qp22 * h1 - qp12 * h2) / det], -1
+        )
+
+    def _fallen(self, y: Tensor) -> Tensor:
+        p = self.p
+        return (p.l * torch.cos(y[..., 0] - p.gamma) < p.min_hip_height) | (
+            y[..., :2].abs() > p.max_leg_angle
+        ).any(-1)
+
+    def _rk4(self, y: Tensor, u: Tensor, h: Tensor | float) -> Tensor:
+        k1 = self._rhs(y, u)
+        k2 = self._rhs(y + 0.5 * h * k1, u)
+        k3 = self._rhs(y + 0.5 * h * k2, u)
+        k4 = self._rhs(y + h * k3, u)
+        return y + h / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
+
+    def step(self, y: Tensor, u: Tensor) -> Tensor:
+        """`N x 4` states and `N` torques -> `N x 4` states one control period later."""
+        h = self.dt / self.substeps
+        u = u.clamp(-self.p.max_torque, self.p.max_torque)
+        dead = self._fallen(y)
+        y0 = y
+        for _ in range(self.substeps):
+            yn = self._rk4(y, u, h)
+            g0 = 2 * self.p.gamma - y[..., 0] - y[..., 1]
+            g1 = 2 * self.p.gamma - yn[..., 0] - yn[..., 1]
+            strike = (g0 > 0) & (g1 <= 0) & (yn[..., 1] - yn[..., 0] < -self.p.alpha_min)
+            if bool(strike.any()):
+                # the impact at the guard crossing (linear in the substep), then the rest
+                tau = (g0 / (g0 - g1).where(strike, torch.ones_like(g0))).clamp(0, 1)
+                tau = tau.unsqueeze(-1)
+                ys = self._impact(self._rk4(y, u, h * tau))
+                ys = self._rk4(ys, u, h * (1 - tau))
+                yn = torch.where(strike.unsqueeze(-1), ys, yn)
+            y = yn
+        return torch.where(dead.unsqueeze(-1), y0, y)
+
+    def posterior(self, xu: Tensor) -> tuple[Tensor, Tensor]:
+        x, u = xu[..., :4], xu[..., 4]
+        d = self.step(x, u) - x
+        return d, torch.zeros_like(d)
+
+
+def imitate_reference(learner, cfg, walks: int = 10, iterations: int = 300) -> float:
+    """Fit the policy to :func:`~torchpilco.experiments.compass_gait.reference_controller`.
+
+    Least squares on the torques of ``walks`` reference walks (10 s, stance/swing states),
+    by L-BFGS on every policy parameter. Returns the RMSE (N m).
+    """
+    env = learner.env
+    xs = []
+    for i in range(walks):
+        w = cg.walk(env, None, 10.0, seed=20_000 + i, swing_torque=cg.reference_controller)
+        xs.append(w["states_stance_swing"])
+    x = torch.as_tensor(np.concatenate(xs))
+    u = torch.tensor([cg.reference_controller(s) for s in x.numpy()]).unsqueeze(-1)
+    params = [p for p in learner.policy.parameters() if p.requires_grad]
+    opt = torch.optim.LBFGS(params, max_iter=iterations, line_search_fn="strong_wolfe")
+
+    def closure():
+        opt.zero_grad()
+        loss = ((learner.policy(x) - u) ** 2).mean()
+        loss.backward()
+        return loss
+
+    opt.step(closure)
+    with torch.no_grad():
+        return float(((learner.policy(x) - u) ** 2).mean().sqrt())
+
+
+def main(argv=None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument(
+        "--horizon",
+        default="3",
+        help="seconds of the objective; a list "
+        "(e.g. 2,3,5,10) optimises at each in turn, from the last optimum",
+    )
+    ap.add_argument("--seeds", default="0", help="policy initialisations, e.g. 0-4")
+    ap.add_argument("--particles", type=int, default=20)
+    ap.add_argument("--rounds", type=int, default=1, help="L-BFGS runs per horizon")
+    ap.add_argument(
+        "--set",
+        nargs="*",
+        default=[],
+        metavar="KEY=VALUE",
+        help="CompassGaitConfig fields (coordinates is stance_swing)",
+    )
+    ap.add_argument(
+        "--objective-var",
+        type=float,
+        default=None,
+        help="variance of p(x_0) in the objective only (default: initial_var); "
+        "the test keeps the config's",
+    )
+    ap.add_argument(
+        "--init",
+        default="random",
+        choices=("random", "imitate"),
+        help="the policy's start: the experiment's standard-normal draw, or a least-squares "
+        "fit to the hand-made reference controller (a walk)",
+    )
+    ap.add_argument("--json", default="", help="write the results here")
+    args = ap.parse_args(argv)
+
+    torch.set_default_dtype(torch.float64)
+    torch.set_num_threads(1)
+    over = dict(s.split("=", 1) for s in args.set)
+    base = build_config(cg.CompassGaitConfig, over)
+    horizons = [float(h) for h in args.horizon.split(",")]
+    rows = []
+    for seed in cg.parse_seeds(args.seeds):
+        cfg = dataclasses.replace(
+            base,
+            seed=seed,
+            coordinates="stance_swing",
+            propagator="particles",
+            num_particles=args.particles,
+            horizon_seconds=horizons[0],
+            progress=False,
+        )
+        learner = cg.make_learner(cfg)
+        learner.model = TrueCompassGait(learner.env.unwrapped.params, cfg.dt)
+        if args.objective_var is not None:
+            x0 = learner.initial_state
+            learner.initial_state = Gaussian(x0.mean, args.objective_var * torch.eye(4))
+        t0 = time.perf_counter()
+        if args.init == "imitate":
+            rmse = imitate_reference(learner, cfg)
+            test = cg.evaluate_policy(cg._policy_fn(learner), cfg, learner.cost)
+            row = {
+                "seed": seed,
+                "imitation_rmse": rmse,
+                "test_cost": test["trajectory_cost"],
+                "successes": test["successes"],
+                "steps": float(np.mean(test["steps"])),
+                "distance": float(np.mean(test["distance"])),
+            }
+            rows.append(row)
+            print(json.dumps(row), flush=True)
+        for H in horizons:
+            learner.horizon = max(1, int(round(H / cfg.dt)))
+            test_cfg = dataclasses.replace(cfg, horizon_seconds=H)
+            for r in range(args.rounds):
+                opt = learner.optimize_policy()
+                test = cg.evaluate_policy(cg._policy_fn(learner), test_cfg, learner.cost)
+                row = {
+                    "seed": seed,
+                    "horizon": H,
+                    "round": r + 1,
+                    "J": opt["objective_after"],
+                    "test_cost": test["trajectory_cost"],
+                    "successes": test["successes"],
+                    "steps": float(np.mean(test["steps"])),
+                    "distance": float(np.mean(test["distance"])),
+                    "seconds": time.perf_counter() - t0,
+                }
+                rows.append(row)
+                print(json.dumps(row), flush=True)
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump(rows, f, indent=1)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,55 @@
+"""The torch port of the compass gait in benchmarks/compass_gait_oracle.py against the env."""
+
+from __future__ import annotations
+
+import importlib.util
+import os
+
+import numpy as np
+import torch
+
+from torchpilco.experiments import compass_gait as cg
+
+_PATH = os.path.join(os.path.dirname(__file__), "..", "benchmarks", "compass_gait_oracle.py")
+
+
+def _oracle_module():
+    spec = importlib.util.spec_from_file_location("compass_gait_oracle", _PATH)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_true_model_matches_the_env_one_step():
+    """One control period of the port from the env's own states, along a reference walk:
+    smooth periods to integration accuracy, periods with a heel strike to 1e-3."""
+    mod = _oracle_module()
+    cfg = cg.CompassGaitConfig(coordinates="stance_swing", progress=False)
+    env = cg.make_env(cfg)
+    model = mod.TrueCompassGait(env.unwrapped.params, cfg.dt)
+    obs, _ = env.reset(seed=cfg.test_seed)
+    smooth, strike, steps = [], [], 0
+    for _ in range(40):
+        u = cg.reference_controller(obs)
+        pred = model.step(torch.tensor(obs)[None], torch.tensor([u]))[0].numpy()
+        obs, _, terminated, _, info = env.step(np.array([u]))
+        err = float(np.abs(pred - obs).max())
+        (strike if info["steps"] != steps else smooth).append(err)
+        steps = info["steps"]
+        assert not terminated
+    env.close()
+    assert len(strike) >= 4
+    assert max(smooth) < 1e-5
+    assert max(strike) < 1e-3
+    # the model interface the particle propagator uses: Delta and a zero variance
+    xu = torch.tensor([[-0.3, 0.3, 1.5, -0.8, 2.0]])
+    d, v = model.posterior(xu)
+    assert d.shape == v.shape == (1, 4) and torch.all(v == 0)
+
+
+def test_fallen_state_is_frozen():
+    mod = _oracle_module()
+    cfg = cg.CompassGaitConfig(coordinates="stance_swing", progress=False)
+    model = mod.TrueCompassGait(cg.make_env(cfg).unwrapped.params, cfg.dt)
+    x = torch.tensor([[1.0, -0.5, 2.0, 1.0]])  # hip far below 0.7 m: fallen
+    assert torch.equal(model.step(x, torch.tensor([5.0])), x)
