@@ -4,18 +4,26 @@ The compass gait loop fails to learn a walk (docs/compass_gait_experiment.md). T
 script asks whether that is the learned model's fault: it replaces the GP by the
 walker's own equations (a differentiable torch port of
 :mod:`walkers.compass_gait`: RK4 substeps of the swing phase, the heel-strike guard
-and impact map, a frozen state after a fall) and optimises the experiment's policy
+and impact map, an absorbing state of cost 1 after a fall) and optimises the experiment's policy
 with the particle propagator and L-BFGS, exactly as an iteration of the loop does,
 but with no model error at all. Stance/swing coordinates (the true dynamics need
 the stance leg, which the left/right state leaves implicit).
 
 If the policy found this way walks, the GP is what stands between the loop and a
-walk; if it shuffles or falls, the cost, the horizon or the optimiser is.
+walk; if it shuffles or falls, the cost, the horizon or the optimiser is. The search is
+the loop's L-BFGS or CMA-ES (``--search cmaes``); ``--loop K`` runs the PILCO loop itself
+(the GP as the model) with CMA-ES in place of L-BFGS.
 
 Usage::
 
     python benchmarks/compass_gait_oracle.py --horizon 3 --seeds 0,1
     python benchmarks/compass_gait_oracle.py --horizon 5 --set velocity_weight=2
+    python benchmarks/compass_gait_oracle.py --search cmaes --sigma 0.3 --generations 600 \
+        --horizon 5 --particles 5 --seeds 1
+    python benchmarks/compass_gait_oracle.py --loop 8 --generations 400 --sigma 0.3 \
+        --horizon 5 --particles 5 --absorb-falls     # the GP loop with CMA-ES
+
+``--search cmaes`` and ``--loop`` need the ``cma`` package (``pip install -e ".[benchmarks]"``).
 """
 
 from __future__ import annotations
@@ -23,6 +31,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import math
 import time
 
 import numpy as np
@@ -53,6 +62,11 @@ class TrueCompassGait:
     def __init__(self, params: CompassGaitParams, dt: float, substeps: int = 10) -> None:
         self.p, self.dt, self.substeps = params, dt, substeps
         self.noise_var = torch.zeros(4, dtype=self.dtype)
+        #: where a fallen walker goes: both legs flat, at rest, so that every cost of the
+        #: experiment charges it 1 (to 1e-5), as the evaluation charges a fall for every
+        #: missing step; a walker frozen where it fell could sit upright on its stance leg
+        #: with the swing leg flung past the vertical and be rewarded for it
+        self.lying = torch.tensor([math.pi, math.pi, 0.0, 0.0], dtype=self.dtype)
 
     def _rhs(self, y: Tensor, u: Tensor) -> Tensor:
         p = self.p
@@ -99,11 +113,14 @@ class TrueCompassGait:
         return y + h / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
 
     def step(self, y: Tensor, u: Tensor) -> Tensor:
-        """`N x 4` states and `N` torques -> `N x 4` states one control period later."""
+        """`N x 4` states and `N` torques -> `N x 4` states one control period later.
+
+        A state that has fallen (the env's test at the end of a period) goes to
+        :attr:`lying` instead, and stays there.
+        """
         h = self.dt / self.substeps
         u = u.clamp(-self.p.max_torque, self.p.max_torque)
         dead = self._fallen(y)
-        y0 = y
         for _ in range(self.substeps):
             yn = self._rk4(y, u, h)
             g0 = 2 * self.p.gamma - y[..., 0] - y[..., 1]
@@ -117,7 +134,7 @@ class TrueCompassGait:
                 ys = self._rk4(ys, u, h * (1 - tau))
                 yn = torch.where(strike.unsqueeze(-1), ys, yn)
             y = yn
-        return torch.where(dead.unsqueeze(-1), y0, y)
+        return torch.where(dead.unsqueeze(-1), self.lying.to(y), y)
 
     def posterior(self, xu: Tensor) -> tuple[Tensor, Tensor]:
         x, u = xu[..., :4], xu[..., 4]
@@ -152,6 +169,156 @@ def imitate_reference(learner, cfg, walks: int = 10, iterations: int = 300) -> f
         return float(((learner.policy(x) - u) ** 2).mean().sqrt())
 
 
+def cmaes_search(
+    learner,
+    generations: int,
+    popsize: int,
+    seed: int,
+    sigma: float = 1.0,
+    log=None,
+    model=None,
+) -> dict:
+    """Minimise the particle objective over the policy's parameters by CMA-ES (no gradients).
+
+    The objective is the loop's, ``1/(T+1) sum_t E[c(x_t)]`` over ``N`` particles of
+    the learner's ``p(x_0)`` stepped through ``model``, for a whole population at once
+    (the policy is evaluated for every member with ``torch.func.vmap``). Separable
+    CMA-ES (the ``cma`` package, diagonal covariance) from the policy's current
+    parameters with step size ``sigma`` (1: their standard-normal scale). The best
+    member is left in the policy.
+
+    Args:
+        learner: the learner (its policy, cost, horizon, ``p(x_0)`` and particle count).
+        generations: CMA-ES generations.
+        popsize: members per generation.
+        seed: CMA-ES's seed (and the particles').
+        sigma: the initial step size.
+        log: optional ``f(generation, best, median)`` called every 25 generations.
+        model: anything with ``step(x, u)`` for `P x N x 4` states and `P x N` torques
+            (default: ``learner.model``, e.g. a :class:`TrueCompassGait`); its
+            ``reset()``, if any, is called before every evaluation of a population.
+
+    Returns:
+        ``{"best": ..., "evaluations": ...}``.
+    """
+    try:
+        import cma
+    except ImportError as err:  # an optional dependency
+        raise SystemExit(
+            "--search cmaes needs the cma package: pip install -e '.[benchmarks]'"
+        ) from err
+    from torch.func import functional_call, vmap
+
+    policy, cost, T = learner.policy, learner.cost, learner.horizon
+    model = learner.model if model is None else model
+    named = [(n, p.shape, p.numel()) for n, p in policy.named_parameters()]
+    theta0 = torch.cat([p.detach().reshape(-1) for p in policy.parameters()])
+    g = torch.Generator().manual_seed(seed)
+    N = learner.propagator.num_particles
+    x0 = learner.initial_state.sample(N, generator=g)  # N x 4
+
+    def unflatten(theta: Tensor) -> dict[str, Tensor]:  # P x K -> {name: P x shape}
+        out, i = {}, 0
+        for name, shape, k in named:
+            out[name] = theta[:, i : i + k].reshape(theta.shape[0], *shape)
+            i += k
+        return out
+
+    act = vmap(lambda params, x: functional_call(policy, params, (x,)))
+
+    @torch.no_grad()
+    def objective(theta: Tensor) -> Tensor:  # P x K -> P
+        params = unflatten(theta)
+        if hasattr(model, "reset"):
+            model.reset()
+        x = x0.expand(theta.shape[0], N, 4)
+        total = cost(x)
+        for _ in range(T):
+            x = model.step(x, act(params, x)[..., 0])
+            total = total + cost(x)
+        return (total / (T + 1)).mean(-1)
+
+    es = cma.CMAEvolutionStrategy(
+        theta0.numpy(),
+        sigma,
+        {"popsize": popsize, "CMA_diagonal": True, "seed": seed + 1, "verbose": -9},
+    )
+    for gen in range(generations):
+        X = es.ask()
+        f = objective(torch.as_tensor(np.stack(X)))
+        es.tell(X, f.tolist())
+        if log is not None and (gen % 25 == 0 or gen == generations - 1):
+            log(gen, float(es.result.fbest), float(f.median()))
+    best = torch.as_tensor(es.result.xbest)
+    with torch.no_grad():
+        for p, v in zip(policy.parameters(), unflatten(best[None]).values(), strict=True):
+            p.copy_(v[0])
+    return {"best": float(es.result.fbest), "evaluations": int(es.result.evaluations)}
+
+
+class GPParticleStep:
+    """The GP's particle step for :func:`cmaes_search`: ``x + m(x, u) + sqrt(v(x, u)) eps``.
+
+    The same `T x N x 4` standard normals ``eps`` for every member and evaluation
+    (common random numbers, as :class:`~torchpilco.ParticleSampling` re-seeds).
+    With ``absorb``, a particle that has fallen (the env's termination rule, a
+    function of the state) goes to :attr:`TrueCompassGait.lying`.
+    """
+
+    def __init__(self, model, horizon: int, num_particles: int, seed: int, absorb=None):
+        g = torch.Generator().manual_seed(seed)
+        self.model, self.absorb, self.t = model, absorb, 0
+        self.eps = torch.randn(horizon, num_particles, 4, generator=g)
+
+    def reset(self) -> None:
+        self.t = 0
+
+    def step(self, x: Tensor, u: Tensor) -> Tensor:
+        P, N, _ = x.shape
+        m, v = self.model.posterior(torch.cat([x, u.unsqueeze(-1)], -1).reshape(P * N, 5))
+        d = m + v.clamp_min(1e-300).sqrt() * self.eps[self.t].expand(P, N, 4).reshape(P * N, 4)
+        self.t += 1
+        xn = x + d.reshape(P, N, 4)
+        if self.absorb is not None:
+            xn = torch.where(self.absorb._fallen(x).unsqueeze(-1), self.absorb.lying.to(x), xn)
+        return xn
+
+
+def cmaes_loop(cfg, iterations: int, generations: int, popsize: int, sigma: float, absorb: bool):
+    """The PILCO loop with CMA-ES on the GP's particle objective instead of L-BFGS.
+
+    Random rollouts, then per iteration: fit the GP, :func:`cmaes_search` from the
+    current policy on :class:`GPParticleStep`, one trial, the test. Yields one row per
+    iteration.
+    """
+    learner = cg.make_learner(cfg)
+    true = TrueCompassGait(learner.env.unwrapped.params, cfg.dt) if absorb else None
+    learner.initial_data()
+    for it in range(1, iterations + 1):
+        learner.fit_model()
+        step = GPParticleStep(
+            learner.model, learner.horizon, cfg.num_particles, cfg.seed + it, true
+        )
+        res = cmaes_search(learner, generations, popsize, cfg.seed + it, sigma, model=step)
+        ep = learner.rollout(learner.horizon)
+        learner.episodes.append(ep)
+        test = cg.evaluate_policy(cg._policy_fn(learner), cfg, learner.cost)
+        yield {
+            "seed": cfg.seed,
+            "iteration": it,
+            "predicted": res["best"],
+            "incurred": float(ep.costs.mean()),
+            "trial_seconds": ep.num_steps * cfg.dt,
+            "data_seconds": learner.data_seconds,
+            "test_cost": test["trajectory_cost"],
+            "successes": test["successes"],
+            "steps": float(np.mean(test["steps"])),
+            "distance": float(np.mean(test["distance"])),
+        }
+        if test["solved"]:
+            return
+
+
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument(
@@ -184,6 +351,28 @@ def main(argv=None) -> None:
         help="the policy's start: the experiment's standard-normal draw, or a least-squares "
         "fit to the hand-made reference controller (a walk)",
     )
+    ap.add_argument(
+        "--search",
+        default="lbfgs",
+        choices=("lbfgs", "cmaes"),
+        help="the loop's L-BFGS on the particle objective, or CMA-ES on it (no gradients)",
+    )
+    ap.add_argument("--generations", type=int, default=300, help="CMA-ES generations")
+    ap.add_argument("--popsize", type=int, default=16, help="CMA-ES population")
+    ap.add_argument("--sigma", type=float, default=1.0, help="CMA-ES initial step size")
+    ap.add_argument(
+        "--loop",
+        type=int,
+        default=0,
+        metavar="K",
+        help="instead of the oracle: K iterations of the PILCO loop (the GP) with CMA-ES "
+        "(--generations, --popsize, --sigma) on the GP's particles, over the first --horizon",
+    )
+    ap.add_argument(
+        "--absorb-falls",
+        action="store_true",
+        help="with --loop: fallen particles go to the lying state (the env's termination rule)",
+    )
     ap.add_argument("--json", default="", help="write the results here")
     args = ap.parse_args(argv)
 
@@ -194,6 +383,23 @@ def main(argv=None) -> None:
     horizons = [float(h) for h in args.horizon.split(",")]
     rows = []
     for seed in cg.parse_seeds(args.seeds):
+        if args.loop:
+            cfg = dataclasses.replace(
+                base,
+                seed=seed,
+                coordinates="stance_swing",
+                propagator="particles",
+                num_particles=args.particles,
+                horizon_seconds=horizons[0],
+                progress=False,
+            )
+            loop = cmaes_loop(
+                cfg, args.loop, args.generations, args.popsize, args.sigma, args.absorb_falls
+            )
+            for row in loop:
+                rows.append(row)
+                print(json.dumps(row), flush=True)
+            continue
         cfg = dataclasses.replace(
             base,
             seed=seed,
@@ -226,7 +432,28 @@ def main(argv=None) -> None:
             learner.horizon = max(1, int(round(H / cfg.dt)))
             test_cfg = dataclasses.replace(cfg, horizon_seconds=H)
             for r in range(args.rounds):
-                opt = learner.optimize_policy()
+                if args.search == "cmaes":
+
+                    def log(gen, best, median, H=H, seed=seed):
+                        print(
+                            json.dumps(
+                                {
+                                    "seed": seed,
+                                    "horizon": H,
+                                    "generation": gen,
+                                    "best": best,
+                                    "median": median,
+                                }
+                            ),
+                            flush=True,
+                        )
+
+                    res = cmaes_search(
+                        learner, args.generations, args.popsize, seed, args.sigma, log
+                    )
+                    opt = {"objective_after": res["best"]}
+                else:
+                    opt = learner.optimize_policy()
                 test = cg.evaluate_policy(cg._policy_fn(learner), test_cfg, learner.cost)
                 row = {
                     "seed": seed,

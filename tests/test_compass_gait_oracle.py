@@ -47,9 +47,13 @@ def test_true_model_matches_the_env_one_step():
     assert d.shape == v.shape == (1, 4) and torch.all(v == 0)
 
 
-def test_fallen_state_is_frozen():
+def test_fallen_state_costs_one():
     mod = _oracle_module()
     cfg = cg.CompassGaitConfig(coordinates="stance_swing", progress=False)
     model = mod.TrueCompassGait(cg.make_env(cfg).unwrapped.params, cfg.dt)
-    x = torch.tensor([[1.0, -0.5, 2.0, 1.0]])  # hip far below 0.7 m: fallen
-    assert torch.equal(model.step(x, torch.tensor([5.0])), x)
+    # hip far below 0.7 m; upright stance leg but the swing leg past the vertical
+    x = torch.tensor([[1.0, -0.5, 2.0, 1.0], [0.05, -2.0, 1.5, -5.0]])
+    y = model.step(x, torch.tensor([5.0, 5.0]))
+    assert torch.equal(y, model.lying.expand(2, 4))
+    assert torch.equal(model.step(y, torch.tensor([5.0, 5.0])), y)
+    assert torch.all(cg.make_cost(cfg)(y) > 1 - 1e-5)  # what a fall costs in the evaluation
