@@ -383,23 +383,6 @@ def main(argv=None) -> None:
     horizons = [float(h) for h in args.horizon.split(",")]
     rows = []
     for seed in cg.parse_seeds(args.seeds):
-        if args.loop:
-            cfg = dataclasses.replace(
-                base,
-                seed=seed,
-                coordinates="stance_swing",
-                propagator="particles",
-                num_particles=args.particles,
-                horizon_seconds=horizons[0],
-                progress=False,
-            )
-            loop = cmaes_loop(
-                cfg, args.loop, args.generations, args.popsize, args.sigma, args.absorb_falls
-            )
-            for row in loop:
-                rows.append(row)
-                print(json.dumps(row), flush=True)
-            continue
         cfg = dataclasses.replace(
             base,
             seed=seed,
@@ -409,6 +392,14 @@ def main(argv=None) -> None:
             horizon_seconds=horizons[0],
             progress=False,
         )
+        if args.loop:
+            loop = cmaes_loop(
+                cfg, args.loop, args.generations, args.popsize, args.sigma, args.absorb_falls
+            )
+            for row in loop:
+                rows.append(row)
+                print(json.dumps(row), flush=True)
+            continue
         learner = cg.make_learner(cfg)
         learner.model = TrueCompassGait(learner.env.unwrapped.params, cfg.dt)
         if args.objective_var is not None:
