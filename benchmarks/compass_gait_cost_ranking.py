@@ -57,12 +57,11 @@ def main(argv=None) -> None:
     ).effective()
     learner = cg.make_learner(run_cfg)
     learner.resume(args.run)
-    run_env = cg.make_env(run_cfg)
     seeds = [ref_cfg.test_seed + i for i in range(args.starts)]
     walks = {
-        "reference": ([cg.walk(env, None, 10.0, seed=s, swing_torque=cg.reference_controller) for s in seeds], 0.1),
-        "learned": ([cg.walk(run_env, cg._policy_fn(learner), 10.0, seed=s) for s in seeds], run_cfg.dt),
-        "zero": ([cg.walk(env, None, 10.0, seed=s) for s in seeds], 0.1),
+        "reference": ([cg.walk(env, None, 10.0, seed=s, swing_torque=cg.reference_controller) for s in seeds], ref_cfg.dt),
+        "learned": ([cg.walk(learner.env, cg._policy_fn(learner), 10.0, seed=s) for s in seeds], run_cfg.dt),
+        "zero": ([cg.walk(env, None, 10.0, seed=s) for s in seeds], ref_cfg.dt),
     }  # fmt: skip
     for name, (ws, _) in walks.items():
         print(

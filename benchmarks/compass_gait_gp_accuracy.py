@@ -69,10 +69,7 @@ def measure(dt: float, coordinates: str, train_seconds: float, seed: int) -> dic
     fit_s = time.perf_counter() - t0
     with torch.no_grad():
         mean_t, _ = model.posterior(torch.as_tensor(Xte))
-    mean = mean_t.numpy()
-    if mean.shape[0] != len(Yte):
-        mean = mean.T
-    err = (mean - Yte) / Yte.std(0)
+    err = (mean_t.numpy() - Yte) / Yte.std(0)  # posterior: `n x 4`
     rmse = {
         name: np.sqrt((err[mask] ** 2).mean(0))
         for name, mask in (("all", np.ones(len(s_te), bool)), ("strike", s_te), ("smooth", ~s_te))

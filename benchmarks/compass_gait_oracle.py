@@ -142,6 +142,16 @@ class TrueCompassGait:
         return d, torch.zeros_like(d)
 
 
+def summarize_test(test: dict) -> dict:
+    """The numbers of :func:`~torchpilco.experiments.compass_gait.evaluate_policy` printed here."""
+    return {
+        "test_cost": test["trajectory_cost"],
+        "successes": test["successes"],
+        "steps": float(np.mean(test["steps"])),
+        "distance": float(np.mean(test["distance"])),
+    }
+
+
 def imitate_reference(learner, cfg, walks: int = 10, iterations: int = 300) -> float:
     """Fit the policy to :func:`~torchpilco.experiments.compass_gait.reference_controller`.
 
@@ -310,10 +320,7 @@ def cmaes_loop(cfg, iterations: int, generations: int, popsize: int, sigma: floa
             "incurred": float(ep.costs.mean()),
             "trial_seconds": ep.num_steps * cfg.dt,
             "data_seconds": learner.data_seconds,
-            "test_cost": test["trajectory_cost"],
-            "successes": test["successes"],
-            "steps": float(np.mean(test["steps"])),
-            "distance": float(np.mean(test["distance"])),
+            **summarize_test(test),
         }
         if test["solved"]:
             return
@@ -381,7 +388,12 @@ def main(argv=None) -> None:
     over = dict(s.split("=", 1) for s in args.set)
     base = build_config(cg.CompassGaitConfig, over)
     horizons = [float(h) for h in args.horizon.split(",")]
-    rows = []
+    rows: list[dict] = []
+
+    def emit(row: dict) -> None:
+        rows.append(row)
+        print(json.dumps(row), flush=True)
+
     for seed in cg.parse_seeds(args.seeds):
         cfg = dataclasses.replace(
             base,
@@ -397,8 +409,7 @@ def main(argv=None) -> None:
                 cfg, args.loop, args.generations, args.popsize, args.sigma, args.absorb_falls
             )
             for row in loop:
-                rows.append(row)
-                print(json.dumps(row), flush=True)
+                emit(row)
             continue
         learner = cg.make_learner(cfg)
         learner.model = TrueCompassGait(learner.env.unwrapped.params, cfg.dt)
@@ -409,16 +420,7 @@ def main(argv=None) -> None:
         if args.init == "imitate":
             rmse = imitate_reference(learner, cfg)
             test = cg.evaluate_policy(cg._policy_fn(learner), cfg, learner.cost)
-            row = {
-                "seed": seed,
-                "imitation_rmse": rmse,
-                "test_cost": test["trajectory_cost"],
-                "successes": test["successes"],
-                "steps": float(np.mean(test["steps"])),
-                "distance": float(np.mean(test["distance"])),
-            }
-            rows.append(row)
-            print(json.dumps(row), flush=True)
+            emit({"seed": seed, "imitation_rmse": rmse, **summarize_test(test)})
         for H in horizons:
             learner.horizon = max(1, int(round(H / cfg.dt)))
             test_cfg = dataclasses.replace(cfg, horizon_seconds=H)
@@ -446,19 +448,16 @@ def main(argv=None) -> None:
                 else:
                     opt = learner.optimize_policy()
                 test = cg.evaluate_policy(cg._policy_fn(learner), test_cfg, learner.cost)
-                row = {
-                    "seed": seed,
-                    "horizon": H,
-                    "round": r + 1,
-                    "J": opt["objective_after"],
-                    "test_cost": test["trajectory_cost"],
-                    "successes": test["successes"],
-                    "steps": float(np.mean(test["steps"])),
-                    "distance": float(np.mean(test["distance"])),
-                    "seconds": time.perf_counter() - t0,
-                }
-                rows.append(row)
-                print(json.dumps(row), flush=True)
+                emit(
+                    {
+                        "seed": seed,
+                        "horizon": H,
+                        "round": r + 1,
+                        "J": opt["objective_after"],
+                        **summarize_test(test),
+                        "seconds": time.perf_counter() - t0,
+                    }
+                )
     if args.json:
         with open(args.json, "w") as f:
             json.dump(rows, f, indent=1)

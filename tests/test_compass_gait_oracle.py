@@ -6,6 +6,7 @@ import importlib.util
 import os
 
 import numpy as np
+import pytest
 import torch
 
 from torchpilco.experiments import compass_gait as cg
@@ -13,20 +14,21 @@ from torchpilco.experiments import compass_gait as cg
 _PATH = os.path.join(os.path.dirname(__file__), "..", "benchmarks", "compass_gait_oracle.py")
 
 
-def _oracle_module():
+@pytest.fixture(scope="module")
+def oracle():
+    """The benchmark script as a module (it is not a package)."""
     spec = importlib.util.spec_from_file_location("compass_gait_oracle", _PATH)
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
     return mod
 
 
-def test_true_model_matches_the_env_one_step():
+def test_true_model_matches_the_env_one_step(oracle):
     """One control period of the port from the env's own states, along a reference walk:
     smooth periods to integration accuracy, periods with a heel strike to 1e-3."""
-    mod = _oracle_module()
     cfg = cg.CompassGaitConfig(coordinates="stance_swing", progress=False)
     env = cg.make_env(cfg)
-    model = mod.TrueCompassGait(env.unwrapped.params, cfg.dt)
+    model = oracle.TrueCompassGait(env.unwrapped.params, cfg.dt)
     obs, _ = env.reset(seed=cfg.test_seed)
     smooth, strike, steps = [], [], 0
     for _ in range(40):
@@ -47,10 +49,9 @@ def test_true_model_matches_the_env_one_step():
     assert d.shape == v.shape == (1, 4) and torch.all(v == 0)
 
 
-def test_fallen_state_costs_one():
-    mod = _oracle_module()
+def test_fallen_state_costs_one(oracle):
     cfg = cg.CompassGaitConfig(coordinates="stance_swing", progress=False)
-    model = mod.TrueCompassGait(cg.make_env(cfg).unwrapped.params, cfg.dt)
+    model = oracle.TrueCompassGait(cg.make_env(cfg).unwrapped.params, cfg.dt)
     # hip far below 0.7 m; upright stance leg but the swing leg past the vertical
     x = torch.tensor([[1.0, -0.5, 2.0, 1.0], [0.05, -2.0, 1.5, -5.0]])
     y = model.step(x, torch.tensor([5.0, 5.0]))
