@@ -19,6 +19,7 @@ Usage::
 
     python benchmarks/compass_gait_gp_accuracy.py --dt 0.1,0.05
     python benchmarks/compass_gait_gp_accuracy.py --dt 0.1,0.05 --coordinates stance_swing
+    python benchmarks/compass_gait_gp_accuracy.py --dt 0.1 --coordinates stance_swing --guard-feature
 """
 
 from __future__ import annotations
@@ -53,7 +54,7 @@ def transitions(env, seconds: float, first_seed: int, dt: float, rng: np.random.
     return np.vstack(X), np.vstack(Y), np.concatenate(strike)
 
 
-def measure(dt: float, coordinates: str, train_seconds: float, seed: int) -> dict:
+def measure(dt: float, coordinates: str, train_seconds: float, seed: int, guard=False) -> dict:
     cfg = cg.CompassGaitConfig(dt=dt, coordinates=coordinates, progress=False)
     env = cg.make_env(cfg)
     # separate noise streams: the held-out set does not depend on the amount of training data
@@ -63,6 +64,11 @@ def measure(dt: float, coordinates: str, train_seconds: float, seed: int) -> dic
         idx = list(cg.MIRROR)
         Xm = np.hstack([Xtr[:, idx], -Xtr[:, 4:]])
         Xtr, Ytr = np.vstack([Xtr, Xm]), np.vstack([Ytr, Ytr[:, idx]])
+    if guard:  # the experiment's guard_feature: the GP sees [x; g; u]
+        aug = cg.guard_augmentation(env.params.gamma, dt)
+        Xtr, Xte = (
+            np.hstack([aug.points(torch.as_tensor(X[:, :4])).numpy(), X[:, 4:]]) for X in (Xtr, Xte)
+        )
     t0 = time.perf_counter()
     model = GPDynamicsModel(torch.as_tensor(Xtr), torch.as_tensor(Ytr))
     model.fit(FitConfig(max_iter=cfg.fit_max_iter))  # the experiment's fit
@@ -89,7 +95,14 @@ def main(argv=None) -> None:
     p.add_argument("--coordinates", default="left_right", choices=tuple(cg.STATE_NAMES))
     p.add_argument("--train-seconds", type=float, default=15.0)
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument(
+        "--guard-feature",
+        action="store_true",
+        help="stance/swing: the GP also sees the heel-strike guard (the experiment's guard_feature)",
+    )
     args = p.parse_args(argv)
+    if args.guard_feature and args.coordinates != "stance_swing":
+        raise SystemExit("--guard-feature needs --coordinates stance_swing")
     torch.set_default_dtype(torch.float64)
     torch.set_num_threads(1)
     names = cg.STATE_NAMES[args.coordinates]
@@ -102,7 +115,7 @@ def main(argv=None) -> None:
         + " ".join(f"{'d(' + x + ')':>9}" for x in names)
     )
     for dt in (float(v) for v in args.dt.split(",")):
-        r = measure(dt, args.coordinates, args.train_seconds, args.seed)
+        r = measure(dt, args.coordinates, args.train_seconds, args.seed, args.guard_feature)
         for kind, v in r["rmse"].items():
             print(
                 f"{dt:>5g} {r['n']:>5d} {r['strike_fraction']:>8.3f} {kind:>7}  "

@@ -19,20 +19,33 @@ Usage::
 
     python benchmarks/compass_gait_model_bias.py --coordinates stance_swing --episodes 8
     python benchmarks/compass_gait_model_bias.py --propagator particles
+    python benchmarks/compass_gait_model_bias.py --search cmaes --horizon 5 --episodes 6 \
+        --particles 10 --generations 600     # CMA-ES on the GP's particles instead
+    python benchmarks/compass_gait_model_bias.py --search cmaes --horizon 5 --episodes 6 \
+        --set guard_feature=true             # the GP also sees the heel-strike guard
+
+``--search cmaes`` uses the CMA-ES search of ``compass_gait_oracle.py`` (the GP's particles
+with common random numbers, fallen particles absorbed in a lying state of cost 1) and
+needs the ``cma`` package (``pip install -e ".[benchmarks]"``).
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
+import os
+import sys
 import time
 
 import numpy as np
 import torch
 
+from torchpilco.cli import build_config
 from torchpilco.experiments import compass_gait as cg
 
 
-def main(argv=None) -> None:
+def main(argv=None):
+    """Run the script; returns the learner (its data, model and optimised policy)."""
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--coordinates", default="stance_swing", choices=tuple(cg.STATE_NAMES))
     p.add_argument("--propagator", default="moment_matching")
@@ -41,13 +54,28 @@ def main(argv=None) -> None:
     p.add_argument("--noise", type=float, default=4.0, help="torque noise std (N m)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--policy-iterations", type=int, default=100)
+    p.add_argument(
+        "--search",
+        default="lbfgs",
+        choices=("lbfgs", "cmaes"),
+        help="the loop's L-BFGS under --propagator, or CMA-ES on the GP's particles",
+    )
+    p.add_argument("--particles", type=int, default=10, help="with --search cmaes")
+    p.add_argument("--generations", type=int, default=600, help="with --search cmaes")
+    p.add_argument("--popsize", type=int, default=16, help="with --search cmaes")
+    p.add_argument("--sigma", type=float, default=0.3, help="with --search cmaes: step size")
+    p.add_argument(
+        "--set", nargs="*", default=[], metavar="KEY=VALUE", help="other CompassGaitConfig fields"
+    )
     args = p.parse_args(argv)
 
     torch.set_default_dtype(torch.float64)
     torch.set_num_threads(1)
-    cfg = cg.CompassGaitConfig(
+    cfg = dataclasses.replace(
+        build_config(cg.CompassGaitConfig, dict(kv.split("=", 1) for kv in args.set)),
         coordinates=args.coordinates,
-        propagator=args.propagator,
+        propagator="particles" if args.search == "cmaes" else args.propagator,
+        num_particles=args.particles,
         horizon_seconds=args.horizon,
         seed=args.seed,
         progress=False,
@@ -57,6 +85,13 @@ def main(argv=None) -> None:
     learner = cg.make_learner(cfg)
     rng = np.random.default_rng(args.seed)
     env = learner.env
+    sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+    from compass_gait_oracle import (
+        GPParticleStep,
+        TrueCompassGait,
+        cmaes_search,
+        particle_objective,
+    )
 
     # 1. data from the noisy reference walker (the env's own reset distribution)
     def reference_action(obs: np.ndarray) -> np.ndarray:
@@ -79,17 +114,46 @@ def main(argv=None) -> None:
     # 2. model and a fresh policy
     t0 = time.perf_counter()
     learner.fit_model()
-    opt = learner.optimize_policy()
+    if args.search == "cmaes":
+        true = TrueCompassGait(env.unwrapped.params, cfg.dt)
+        rule = true._fallen if args.coordinates == "stance_swing" else true.fallen_left_right
+        falls = (rule, true.lying)
+        step = GPParticleStep(
+            learner.model, learner.horizon, args.particles, args.seed, falls, learner.augment
+        )
+        res = cmaes_search(
+            learner, args.generations, args.popsize, args.seed, args.sigma, model=step
+        )
+        opt = {"objective_after": res["best"]}
+        label = f"CMA-ES on {args.particles} particles"
+        fresh = GPParticleStep(
+            learner.model, learner.horizon, 500, args.seed + 1, falls, learner.augment
+        )
+        line = (
+            f"the same policy on the GP with 500 fresh particles: "
+            f"{particle_objective(learner, fresh, 500, args.seed + 1):.3f} per step"
+        )
+        if args.coordinates == "stance_swing":  # the port's state
+            line += (
+                f"; on the true walker (500 particles): "
+                f"{particle_objective(learner, true, 500, args.seed + 1):.3f}"
+            )
+        print(line)
+    else:
+        opt = learner.optimize_policy()
+        label = args.propagator
     print(f"fit + optimisation: {time.perf_counter() - t0:.0f} s")
 
     # 3. predicted against measured
     test = cg.evaluate_policy(cg._policy_fn(learner), cfg)
     print(
-        f"{args.propagator}, {args.coordinates}: predicted cost per step "
+        f"{label}, {args.coordinates}: predicted cost per step "
         f"{opt['objective_after']:.3f}, measured {test['trajectory_cost']:.3f}; "
         f"{test['successes']}/{len(test['success'])} successes, steps {test['steps']}, "
         f"distance {np.round(test['distance'], 2).tolist()} m"
     )
+
+    return learner
 
 
 if __name__ == "__main__":

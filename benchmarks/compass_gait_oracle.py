@@ -22,6 +22,8 @@ Usage::
         --horizon 5 --particles 5 --seeds 1
     python benchmarks/compass_gait_oracle.py --loop 8 --generations 400 --sigma 0.3 \
         --horizon 5 --particles 5 --absorb-falls     # the GP loop with CMA-ES
+    python benchmarks/compass_gait_oracle.py --loop 15 --generations 300 --sigma 0.3 \
+        --horizon 2,3,5 --particles 10 --absorb-falls --set guard_feature=true
 
 ``--search cmaes`` and ``--loop`` need the ``cma`` package (``pip install -e ".[benchmarks]"``).
 """
@@ -104,6 +106,16 @@ class TrueCompassGait:
         return (p.l * torch.cos(y[..., 0] - p.gamma) < p.min_hip_height) | (
             y[..., :2].abs() > p.max_leg_angle
         ).any(-1)
+
+    def fallen_left_right(self, y: Tensor) -> Tensor:
+        """The env's termination rule on `... x 4` left/right states ``[q_l, q_r, ...]``.
+
+        The stance leg is not in the state; the hip's height above the slope is read off
+        the more vertical leg (the stance leg is the more vertical one while walking).
+        """
+        p = self.p
+        hip = p.l * torch.cos(y[..., :2] - p.gamma).amax(-1)
+        return (hip < p.min_hip_height) | (y[..., :2].abs() > p.max_leg_angle).any(-1)
 
     def _rk4(self, y: Tensor, u: Tensor, h: Tensor | float) -> Tensor:
         k1 = self._rhs(y, u)
@@ -266,18 +278,46 @@ def cmaes_search(
     return {"best": float(es.result.fbest), "evaluations": int(es.result.evaluations)}
 
 
+@torch.no_grad()
+def particle_objective(learner, model, num_particles: int, seed: int) -> float:
+    """The particle objective of the learner's current policy, as :func:`cmaes_search` computes it.
+
+    ``1/(T+1) sum_t mean_n c(x_t^n)`` for ``num_particles`` draws from ``p(x_0)``
+    (seed ``seed``) stepped through ``model`` (as in :func:`cmaes_search`). With a
+    :class:`GPParticleStep` built on fresh random numbers and many particles it tells
+    a search that fitted its own few particles' noise from one that fitted the model.
+    """
+    g = torch.Generator().manual_seed(seed)
+    x = learner.initial_state.sample(num_particles, generator=g).unsqueeze(0)  # 1 x N x 4
+    if hasattr(model, "reset"):
+        model.reset()
+    total = learner.cost(x)
+    for _ in range(learner.horizon):
+        x = model.step(x, learner.policy(x[0])[..., 0].unsqueeze(0))
+        total = total + learner.cost(x)
+    return float((total / (learner.horizon + 1)).mean())
+
+
 class GPParticleStep:
     """The GP's particle step for :func:`cmaes_search`: ``x + m(x, u) + sqrt(v(x, u)) eps``.
 
     The same `T x N x 4` standard normals ``eps`` for every member and evaluation
     (common random numbers, as :class:`~torchpilco.ParticleSampling` re-seeds).
-    With ``absorb``, a particle that has fallen (the env's termination rule, a
-    function of the state) goes to :attr:`TrueCompassGait.lying`.
+    With ``absorb = (fallen, lying)``, a particle that has fallen (``fallen``: the env's
+    termination rule, a function of the state) goes to ``lying``
+    (:attr:`TrueCompassGait.lying`).
     """
 
-    def __init__(self, model, horizon: int, num_particles: int, seed: int, absorb=None):
+    def __init__(
+        self, model, horizon: int, num_particles: int, seed: int, absorb=None, augment=None
+    ):
         g = torch.Generator().manual_seed(seed)
-        self.model, self.absorb, self.t = model, absorb, 0
+        self.model, self.t = model, 0
+        #: the learner's augmentation ``z(x)`` (e.g. ``guard_feature=True``), the GP's inputs
+        #: being ``[z; u]``
+        self.augment = augment
+        #: ``(fallen(x) -> bool mask, lying state)`` or None
+        self.absorb = absorb
         self.eps = torch.randn(horizon, num_particles, 4, generator=g)
 
     def reset(self) -> None:
@@ -285,37 +325,61 @@ class GPParticleStep:
 
     def step(self, x: Tensor, u: Tensor) -> Tensor:
         P, N, _ = x.shape
-        m, v = self.model.posterior(torch.cat([x, u.unsqueeze(-1)], -1).reshape(P * N, 5))
+        z = x if self.augment is None else self.augment.points(x)
+        m, v = self.model.posterior(torch.cat([z, u.unsqueeze(-1)], -1).reshape(P * N, -1))
         d = m + v.clamp_min(1e-300).sqrt() * self.eps[self.t].expand(P, N, 4).reshape(P * N, 4)
         self.t += 1
         xn = x + d.reshape(P, N, 4)
         if self.absorb is not None:
-            xn = torch.where(self.absorb._fallen(x).unsqueeze(-1), self.absorb.lying.to(x), xn)
+            fallen, lying = self.absorb
+            xn = torch.where(fallen(x).unsqueeze(-1), lying.to(x), xn)
         return xn
 
 
-def cmaes_loop(cfg, iterations: int, generations: int, popsize: int, sigma: float, absorb: bool):
+def cmaes_loop(
+    cfg,
+    iterations: int,
+    generations: int,
+    popsize: int,
+    sigma: float,
+    absorb: bool,
+    horizons: list[float] | None = None,
+):
     """The PILCO loop with CMA-ES on the GP's particle objective instead of L-BFGS.
 
     Random rollouts, then per iteration: fit the GP, :func:`cmaes_search` from the
     current policy on :class:`GPParticleStep`, one trial, the test. Yields one row per
     iteration.
+
+    Args:
+        horizons: seconds of the objective, in turn: the loop moves on to the next one
+            after a trial that lasts the whole current one (default: the config's only).
     """
     learner = cg.make_learner(cfg)
-    true = TrueCompassGait(learner.env.unwrapped.params, cfg.dt) if absorb else None
+    horizons = horizons or [cfg.horizon_seconds]
+    k = 0
+    learner.horizon = max(1, int(round(horizons[0] / cfg.dt)))
+    falls = None
+    if absorb:
+        true = TrueCompassGait(learner.env.unwrapped.params, cfg.dt)
+        rule = true._fallen if cfg.coordinates == "stance_swing" else true.fallen_left_right
+        falls = (rule, true.lying)
     learner.initial_data()
     for it in range(1, iterations + 1):
         learner.fit_model()
+        H = learner.horizon
         step = GPParticleStep(
-            learner.model, learner.horizon, cfg.num_particles, cfg.seed + it, true
+            learner.model, H, cfg.num_particles, cfg.seed + it, falls, learner.augment
         )
         res = cmaes_search(learner, generations, popsize, cfg.seed + it, sigma, model=step)
-        ep = learner.rollout(learner.horizon)
+        ep = learner.rollout(H)
         learner.episodes.append(ep)
-        test = cg.evaluate_policy(cg._policy_fn(learner), cfg, learner.cost)
+        test_cfg = dataclasses.replace(cfg, horizon_seconds=H * cfg.dt)
+        test = cg.evaluate_policy(cg._policy_fn(learner), test_cfg, learner.cost)
         yield {
             "seed": cfg.seed,
             "iteration": it,
+            "horizon": H * cfg.dt,
             "predicted": res["best"],
             "incurred": float(ep.costs.mean()),
             "trial_seconds": ep.num_steps * cfg.dt,
@@ -324,6 +388,9 @@ def cmaes_loop(cfg, iterations: int, generations: int, popsize: int, sigma: floa
         }
         if test["solved"]:
             return
+        if ep.num_steps >= H and k + 1 < len(horizons):
+            k += 1
+            learner.horizon = max(1, int(round(horizons[k] / cfg.dt)))
 
 
 def main(argv=None) -> None:
@@ -373,12 +440,19 @@ def main(argv=None) -> None:
         default=0,
         metavar="K",
         help="instead of the oracle: K iterations of the PILCO loop (the GP) with CMA-ES "
-        "(--generations, --popsize, --sigma) on the GP's particles, over the first --horizon",
+        "(--generations, --popsize, --sigma) on the GP's particles; a --horizon list grows "
+        "the horizon to the next entry after every trial that lasts the whole current one",
     )
     ap.add_argument(
         "--absorb-falls",
         action="store_true",
         help="with --loop: fallen particles go to the lying state (the env's termination rule)",
+    )
+    ap.add_argument(
+        "--coordinates",
+        default="stance_swing",
+        choices=("stance_swing", "left_right"),
+        help="with --loop: the learner's state (the oracle needs stance_swing)",
     )
     ap.add_argument("--json", default="", help="write the results here")
     args = ap.parse_args(argv)
@@ -388,6 +462,8 @@ def main(argv=None) -> None:
     over = dict(s.split("=", 1) for s in args.set)
     base = build_config(cg.CompassGaitConfig, over)
     horizons = [float(h) for h in args.horizon.split(",")]
+    if base.guard_feature and not args.loop:
+        raise SystemExit("guard_feature is an input of the GP: use it with --loop")
     rows: list[dict] = []
 
     def emit(row: dict) -> None:
@@ -398,7 +474,7 @@ def main(argv=None) -> None:
         cfg = dataclasses.replace(
             base,
             seed=seed,
-            coordinates="stance_swing",
+            coordinates=args.coordinates if args.loop else "stance_swing",
             propagator="particles",
             num_particles=args.particles,
             horizon_seconds=horizons[0],
@@ -406,7 +482,13 @@ def main(argv=None) -> None:
         )
         if args.loop:
             loop = cmaes_loop(
-                cfg, args.loop, args.generations, args.popsize, args.sigma, args.absorb_falls
+                cfg,
+                args.loop,
+                args.generations,
+                args.popsize,
+                args.sigma,
+                args.absorb_falls,
+                horizons,
             )
             for row in loop:
                 emit(row)

@@ -16,6 +16,7 @@ from torchpilco.features import (
     gaussian_sin,
     sin_cos_moments,
 )
+from torchpilco.features.augmentation import AngleAugmentation, FeatureAugmentation
 from torchpilco.testing import (
     assert_prediction_matches_samples,
     assert_within_se,
@@ -246,3 +247,53 @@ def test_bad_inputs(x4):
         ChainFeatures(lambda x: x)
     with pytest.raises(TypeError, match="Tensor or a torchpilco.Gaussian"):
         AngleFeatures([0])("not a tensor")
+
+
+# -- FeatureAugmentation: z = [x; f(x)] ----------------------------------------------------
+def test_feature_augmentation_joint_mc(x4):
+    # an affine feature and a chain through the angles: the joint of [x; f(x)] both ways
+    lin = LinearFeatures(torch.tensor([[-1.0, -1.0, -0.1, -0.1]]), torch.tensor([0.035]))
+    chain = ChainFeatures(AngleFeatures([0, 3]), LinearFeatures(torch.randn(2, 8)))
+    s = x4.sample(N_MC)
+    for f in (lin, chain):
+        aug = FeatureAugmentation(4, f)
+        y = aug(x4)
+        assert isinstance(y, Gaussian) and y.dim == aug.dim == 4 + f.out_dim(4)
+        assert aug.feature_dims == list(range(4, aug.dim))
+        torch.testing.assert_close(y.mean[:4], x4.mean)
+        torch.testing.assert_close(y.cov[:4, :4], x4.cov)
+        mc = sample_moments(s, aug.points(s))
+        assert_within_se(y.mean, mc["mean"], mc["se_mean"], "mean")
+        assert_within_se(y.cov, mc["cov"], mc["se_cov"], "cov")
+        torch.testing.assert_close(y.cov, y.cov.mT)
+
+
+def test_feature_augmentation_matches_angle_augmentation_batch_and_particles(x4):
+    m = torch.stack([x4.mean, x4.mean + 0.5])
+    S = torch.stack([x4.cov, 2.0 * x4.cov])
+    g = Gaussian(m, S)
+    # [sin x_I; cos x_I]: the last four of AngleFeatures' [x; sin x_I; cos x_I]
+    sin_cos = ChainFeatures(AngleFeatures([1, 2]), LinearFeatures(torch.eye(8)[4:]))
+    y = FeatureAugmentation(4, sin_cos)(g)
+    ref = AngleAugmentation(4, [1, 2])(g)
+    torch.testing.assert_close(y.mean, ref.mean)
+    torch.testing.assert_close(y.cov, ref.cov)
+    samples = torch.randn(50, 4)
+    p = FeatureAugmentation(4, sin_cos)(Particles(samples))
+    assert isinstance(p, Particles) and p.dim == 8
+    torch.testing.assert_close(p.samples, AngleAugmentation(4, [1, 2]).points(samples))
+
+
+def test_feature_augmentation_bad_inputs(x4):
+    lin = LinearFeatures(torch.ones(1, 4))
+    with pytest.raises(ValueError, match="expects 4-dim"):
+        FeatureAugmentation(3, lin)
+    with pytest.raises(TypeError, match="FeatureMap"):
+        FeatureAugmentation(4, lambda x: x)
+    with pytest.raises(ValueError, match="positive int"):
+        FeatureAugmentation(0, lin)
+    aug = FeatureAugmentation(4, lin)
+    with pytest.raises(ValueError, match="expects 4-dim states, got 3"):
+        aug.points(torch.ones(2, 3))
+    with pytest.raises(TypeError, match="Gaussian or a Tensor"):
+        aug("x")

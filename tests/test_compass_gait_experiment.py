@@ -242,6 +242,36 @@ def test_parse_seeds_and_bad_config():
         run_study(CompassGaitConfig(), [0], backend="slurm")
 
 
+def test_guard_feature_marks_the_heel_strikes():
+    # z = [x; g] with g the guard one period ahead: its sign tells the transitions of the
+    # reference walk that contain a heel strike from the rest, the guard now does not
+    cfg = CompassGaitConfig(coordinates="stance_swing", guard_feature=True)
+    env = make_env(cfg)
+    aug = cg.guard_augmentation(env.params.gamma, cfg.dt)
+    g, now, strike = [], [], []
+    for seed in range(5):
+        w = cg.walk(env, None, 5.0, seed=seed, swing_torque=cg.reference_controller)
+        x = torch.as_tensor(w["states_stance_swing"])[:-1]
+        z = aug(x)
+        torch.testing.assert_close(z[:, :4], x)
+        g.append(z[:, 4])
+        now.append(2 * env.params.gamma - x[:, 0] - x[:, 1])
+        strike.append(torch.as_tensor(np.diff(w["steps"]) > 0))
+    g, now, strike = torch.cat(g), torch.cat(now), torch.cat(strike)
+    assert int(strike.sum()) >= 30
+    assert ((g < 0) == strike).double().mean() > 0.95
+    best_now = max(((now < t) == strike).double().mean() for t in np.linspace(-0.5, 1.0, 151))
+    assert best_now < 0.9
+    # the learner's GP sees [x; g; u], the policy the state only
+    learner = cg.make_learner(cfg)
+    learner.initial_data()
+    X, _ = learner.dataset()
+    assert X.shape[1] == 6 and learner.policy_dims == [0, 1, 2, 3]
+    torch.testing.assert_close(X[:, 4], aug.points(X[:, :4])[:, 4])
+    with pytest.raises(ValueError, match="guard_feature"):
+        CompassGaitConfig(guard_feature=True).validate()  # left/right
+
+
 def test_env_of_config():
     env = make_env(CompassGaitConfig(coordinates="stance_swing", dt=0.1))
     obs, info = env.reset(seed=0)
@@ -250,6 +280,20 @@ def test_env_of_config():
 
 
 # -- runs -----------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("propagator", ["moment_matching", "linearization", "particles"])
+def test_smoke_run_with_the_guard_feature(tmp_path, propagator):
+    res = run(
+        _tiny(
+            tmp_path,
+            coordinates="stance_swing",
+            guard_feature=True,
+            propagator=propagator,
+            recording="none",
+        )
+    )
+    assert res.records and np.isfinite(res.records[-1]["predicted_cost"])
 
 
 def test_smoke_run_writes_outputs_and_resumes(tmp_path):

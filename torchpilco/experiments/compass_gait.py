@@ -190,6 +190,10 @@ class CompassGaitConfig:
         restart_noise: see ``restarts``.
         fit_max_iter: GP fitting iterations.
         max_leg_angle: fall threshold of a leg's angle from the vertical (rad).
+        guard_feature: stance/swing coordinates only: the GP also sees the heel-strike
+            guard at the end of the control period, ``g = 2 gamma - th_st - th_sw -
+            dt (dth_st + dth_sw)``, a linear feature of the state (exact moments; the
+            policy still sees the state). See :func:`guard_augmentation`.
         torque_follows_swing: in left/right coordinates, keep the commanded torque on the
             swing leg through a heel strike inside a control period (as the env's
             stance/swing mode does); False: on the same physical leg (the env's left/right
@@ -245,6 +249,7 @@ class CompassGaitConfig:
     restart_noise: float = 0.3
     fit_max_iter: int = 60
     max_leg_angle: float = math.pi / 2
+    guard_feature: bool = False
     torque_follows_swing: bool = True
     test_starts: int = 10
     test_seconds: float = 10.0
@@ -286,6 +291,11 @@ class CompassGaitConfig:
             raise ValueError(
                 "policy='mirror_rbf' needs coordinates='left_right' (the stance/swing state "
                 "is already the same for either leg)"
+            )
+        if self.guard_feature and self.coordinates != "stance_swing":
+            raise ValueError(
+                "guard_feature=True needs coordinates='stance_swing' (the guard is a "
+                "function of the stance and swing angles)"
             )
         if self.backend not in ("local", "ray"):
             raise ValueError(f"backend must be 'local' or 'ray', got {self.backend!r}")
@@ -722,6 +732,7 @@ def make_learner(config: CompassGaitConfig):
     )
     mirror = cfg.mirror_data and cfg.coordinates == "left_right"
     cls = _mirror_learner_class() if mirror else PILCO
+    guard = guard_augmentation(env.params.gamma, cfg.dt) if cfg.guard_feature else None
     return cls(
         env,
         make_policy(cfg),
@@ -730,7 +741,37 @@ def make_learner(config: CompassGaitConfig):
         horizon=cfg.horizon,
         initial_state=x0,
         config=pcfg,
+        augment=guard,
+        policy_dims=[0, 1, 2, 3] if guard is not None else None,
     )
+
+
+def guard_augmentation(gamma: float, dt: float):
+    """``z = [x; g]`` for stance/swing states, with the guard at the end of the period.
+
+    ``g = 2 gamma - th_st - th_sw - dt (dth_st + dth_sw)``: the first-order guess of
+    ``2 gamma - th_st - th_sw`` (zero where the legs meet the slope together, a heel
+    strike) one control period ahead, so a strike falls into the period about where
+    ``g`` changes sign. With the raw state as its inputs an axis-aligned ARD kernel
+    sees that boundary as a diagonal through all four dimensions and smooths the
+    strike's jump (the swap of the legs) into its neighbourhood, predicting partial
+    strikes that the walker cannot make; ``g`` as an input of its own can take a short
+    length-scale. The map is linear, so ``p(z)`` is exact for a Gaussian state.
+
+    Args:
+        gamma: the slope angle of :mod:`walkers.compass_gait` (rad, positive downhill;
+            the experiment's 1 degree uphill is ``-pi/180``).
+        dt: the control period (s).
+
+    Returns:
+        A :class:`~torchpilco.features.augmentation.FeatureAugmentation` (`4 -> 5`).
+    """
+    from torchpilco.features import LinearFeatures
+    from torchpilco.features.augmentation import FeatureAugmentation
+
+    dtype = torch.float64
+    A = torch.tensor([[-1.0, -1.0, -dt, -dt]], dtype=dtype)
+    return FeatureAugmentation(4, LinearFeatures(A, torch.tensor([2.0 * gamma], dtype=dtype)))
 
 
 # ----------------------------------------------------------------------------------------

@@ -1,4 +1,4 @@
-"""State augmentation by the sines and cosines of angles, for propagators and the loop.
+"""State augmentation ``z = [x; phi(x)]`` for propagators and the loop.
 
 A propagator's ``augment`` (protocol :class:`~torchpilco.propagation.Augmentation`)
 maps the state Gaussian ``p(x)`` to the joint Gaussian of ``z = [x; phi(x)]`` and
@@ -6,6 +6,9 @@ maps points ``x`` to ``z``. :class:`AngleAugmentation` is that map for
 ``phi(x) = [sin x_I; cos x_I]`` with the exact mean and covariance of math.md
 Sec. 4 (the formulas live in :mod:`torchpilco.features.angles`; this module only
 packages them for a fixed state dimension and names the parts of ``z``).
+:class:`FeatureAugmentation` appends any :class:`~torchpilco.features.FeatureMap`
+(for example a :class:`~torchpilco.features.LinearFeatures` that gives the GP a
+direction of the state as an input of its own).
 
 For the cart-pole (state ``[x, dx, dtheta, theta]``, angle index 3)::
 
@@ -20,12 +23,13 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
-from torch import Tensor
+import torch
+from torch import Tensor, nn
 
-from torchpilco.distributions import Gaussian
+from torchpilco.distributions import Gaussian, Particles
 from torchpilco.features import angles
 
-__all__ = ["AngleAugmentation"]
+__all__ = ["AngleAugmentation", "FeatureAugmentation"]
 
 
 class AngleAugmentation(angles.AngleFeatures):
@@ -109,3 +113,81 @@ class AngleAugmentation(angles.AngleFeatures):
 
     def extra_repr(self) -> str:
         return f"state_dim={self.state_dim}, angle_dims={self.angle_dims}"
+
+
+class FeatureAugmentation(nn.Module):
+    """``z = [x; f(x)]`` for a ``D``-dim state and any feature map ``f``.
+
+    Implements the :class:`~torchpilco.propagation.Augmentation` protocol with the
+    joint Gaussian of ``[x; f(x)]`` from the feature map's moments
+    ``(E[f], cov[f], J)``: ``cov[x, f] = Sigma J`` (math.md Sec. 4), exact whenever
+    ``f``'s moments are (an affine :class:`~torchpilco.features.LinearFeatures`, the
+    angle features, chains of them).
+
+    Args:
+        state_dim: ``D``.
+        feature_map: ``f: R^D -> R^K``.
+
+    Example:
+        >>> import torch
+        >>> from torchpilco.features import LinearFeatures
+        >>> from torchpilco.features.augmentation import FeatureAugmentation
+        >>> aug = FeatureAugmentation(2, LinearFeatures(torch.tensor([[1.0, 1.0]])))
+        >>> aug.points(torch.tensor([[0.5, 0.25]]))
+        tensor([[0.5000, 0.2500, 0.7500]])
+    """
+
+    def __init__(self, state_dim: int, feature_map: angles.FeatureMap) -> None:
+        super().__init__()
+        if isinstance(state_dim, bool) or not isinstance(state_dim, int) or state_dim < 1:
+            raise ValueError(f"state_dim must be a positive int, got {state_dim!r}")
+        if not isinstance(feature_map, angles.FeatureMap):
+            raise TypeError(
+                f"feature_map must be a torchpilco FeatureMap, got {type(feature_map).__name__}"
+            )
+        self.state_dim = state_dim
+        self.feature_map = feature_map
+        self.num_features = feature_map.out_dim(state_dim)  # raises for a wrong D
+
+    @property
+    def dim(self) -> int:
+        """``P = D + K``, the dimension of ``z``."""
+        return self.state_dim + self.num_features
+
+    @property
+    def feature_dims(self) -> list[int]:
+        """Positions of ``f(x)`` in ``z``."""
+        return list(range(self.state_dim, self.dim))
+
+    def points(self, x: Tensor) -> Tensor:
+        """``z`` for states `... x D`, returning `... x (D + K)`."""
+        self._check_dim(x.shape[-1] if isinstance(x, Tensor) and x.dim() > 0 else None)
+        return torch.cat([x, self.feature_map.points(x)], -1)
+
+    def forward(self, x: Tensor | Gaussian) -> Tensor | Gaussian:
+        """The joint Gaussian of ``[x; f(x)]`` (Particles for Particles, points for a Tensor).
+
+        Args:
+            x: state Gaussian (mean `... x D`, cov `... x D x D`), Particles, or points.
+
+        Returns:
+            Gaussian over `D + K` dims, Particles of ``z``, or `... x (D + K)` points.
+        """
+        if isinstance(x, Particles):
+            return Particles(self.points(x.samples))
+        if isinstance(x, Gaussian):
+            self._check_dim(x.dim)
+            mean_f, cov_f, J = self.feature_map.moments(x.mean, x.cov)
+            S_xf = x.cov @ J  # ... x D x K
+            cov = torch.cat([torch.cat([x.cov, S_xf], -1), torch.cat([S_xf.mT, cov_f], -1)], -2)
+            return Gaussian(torch.cat([x.mean, mean_f], -1), 0.5 * (cov + cov.mT), validate=False)
+        if isinstance(x, Tensor):
+            return self.points(x)
+        raise TypeError(f"expected a torchpilco.Gaussian or a Tensor, got {type(x).__name__}")
+
+    def _check_dim(self, d: int | None) -> None:
+        if d != self.state_dim:
+            raise ValueError(f"FeatureAugmentation expects {self.state_dim}-dim states, got {d}")
+
+    def extra_repr(self) -> str:
+        return f"state_dim={self.state_dim}"
