@@ -9,9 +9,11 @@ optimiser exploits the error (model bias). This script separates the two:
    :func:`~torchpilco.experiments.compass_gait.reference_controller` plus Gaussian torque
    noise (``--noise`` N m), which walks, so the data cover a walk and its neighbourhood;
 2. fit the GP to them and optimise a freshly initialised policy under the chosen
-   propagator;
+   propagator (or, with ``--search cmaes``, by CMA-ES on the GP's particles);
 3. print the predicted expected cost per time step against the cost measured on the
-   true walker from the 10 test starts, and the test's steps and distances.
+   true walker from the 10 test starts, and the test's steps and distances (with
+   ``--search cmaes`` also the found policy's objective on 500 fresh particles of the
+   GP and, in stance/swing coordinates, on the true dynamics).
 
 A predicted cost far below the measured one means model bias.
 
@@ -64,6 +66,11 @@ def main(argv=None):
     p.add_argument("--generations", type=int, default=600, help="with --search cmaes")
     p.add_argument("--popsize", type=int, default=16, help="with --search cmaes")
     p.add_argument("--sigma", type=float, default=0.3, help="with --search cmaes: step size")
+    p.add_argument(
+        "--resample",
+        action="store_true",
+        help="with --search cmaes: new particle draws for every population (not one fixed set)",
+    )
     p.add_argument(
         "--set", nargs="*", default=[], metavar="KEY=VALUE", help="other CompassGaitConfig fields"
     )
@@ -119,10 +126,22 @@ def main(argv=None):
         rule = true._fallen if args.coordinates == "stance_swing" else true.fallen_left_right
         falls = (rule, true.lying)
         step = GPParticleStep(
-            learner.model, learner.horizon, args.particles, args.seed, falls, learner.augment
+            learner.model,
+            learner.horizon,
+            args.particles,
+            args.seed,
+            falls,
+            learner.augment,
+            args.resample,
         )
         res = cmaes_search(
-            learner, args.generations, args.popsize, args.seed, args.sigma, model=step
+            learner,
+            args.generations,
+            args.popsize,
+            args.seed,
+            args.sigma,
+            model=step,
+            keep="mean" if args.resample else "best",
         )
         opt = {"objective_after": res["best"]}
         label = f"CMA-ES on {args.particles} particles"

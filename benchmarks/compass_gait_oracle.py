@@ -199,6 +199,7 @@ def cmaes_search(
     sigma: float = 1.0,
     log=None,
     model=None,
+    keep: str = "best",
 ) -> dict:
     """Minimise the particle objective over the policy's parameters by CMA-ES (no gradients).
 
@@ -207,7 +208,9 @@ def cmaes_search(
     (the policy is evaluated for every member with ``torch.func.vmap``). Separable
     CMA-ES (the ``cma`` package, diagonal covariance) from the policy's current
     parameters with step size ``sigma`` (1: their standard-normal scale). The best
-    member is left in the policy.
+    member (``keep="best"``) or the search distribution's final mean (``keep="mean"``,
+    for a noisy objective, where the best evaluation is a lucky one) is left in the
+    policy.
 
     Args:
         learner: the learner (its policy, cost, horizon, ``p(x_0)`` and particle count).
@@ -219,9 +222,10 @@ def cmaes_search(
         model: anything with ``step(x, u)`` for `P x N x 4` states and `P x N` torques
             (default: ``learner.model``, e.g. a :class:`TrueCompassGait`); its
             ``reset()``, if any, is called before every evaluation of a population.
+        keep: ``"best"`` or ``"mean"``, see above.
 
     Returns:
-        ``{"best": ..., "evaluations": ...}``.
+        ``{"best": the kept parameters' objective, "evaluations": ...}``.
     """
     try:
         import cma
@@ -271,11 +275,12 @@ def cmaes_search(
         es.tell(X, f.tolist())
         if log is not None and (gen % 25 == 0 or gen == generations - 1):
             log(gen, float(es.result.fbest), float(f.median()))
-    best = torch.as_tensor(es.result.xbest)
+    best = torch.as_tensor(es.result.xbest if keep == "best" else es.result.xfavorite)
+    value = float(es.result.fbest) if keep == "best" else float(objective(best[None])[0])
     with torch.no_grad():
         for p, v in zip(policy.parameters(), unflatten(best[None]).values(), strict=True):
             p.copy_(v[0])
-    return {"best": float(es.result.fbest), "evaluations": int(es.result.evaluations)}
+    return {"best": value, "evaluations": int(es.result.evaluations)}
 
 
 @torch.no_grad()
@@ -283,7 +288,7 @@ def particle_objective(learner, model, num_particles: int, seed: int) -> float:
     """The particle objective of the learner's current policy, as :func:`cmaes_search` computes it.
 
     ``1/(T+1) sum_t mean_n c(x_t^n)`` for ``num_particles`` draws from ``p(x_0)``
-    (seed ``seed``) stepped through ``model`` (as in :func:`cmaes_search`). With a
+    (seed ``seed``) stepped through ``model``. With a
     :class:`GPParticleStep` built on fresh random numbers and many particles it tells
     a search that fitted its own few particles' noise from one that fitted the model.
     """
@@ -302,17 +307,28 @@ class GPParticleStep:
     """The GP's particle step for :func:`cmaes_search`: ``x + m(x, u) + sqrt(v(x, u)) eps``.
 
     The same `T x N x 4` standard normals ``eps`` for every member and evaluation
-    (common random numbers, as :class:`~torchpilco.ParticleSampling` re-seeds).
+    (common random numbers, as :class:`~torchpilco.ParticleSampling` re-seeds), or,
+    with ``resample``, new ones for every population.
     With ``absorb = (fallen, lying)``, a particle that has fallen (``fallen``: the env's
     termination rule, a function of the state) goes to ``lying``
     (:attr:`TrueCompassGait.lying`).
     """
 
     def __init__(
-        self, model, horizon: int, num_particles: int, seed: int, absorb=None, augment=None
+        self,
+        model,
+        horizon: int,
+        num_particles: int,
+        seed: int,
+        absorb=None,
+        augment=None,
+        resample: bool = False,
     ):
-        g = torch.Generator().manual_seed(seed)
+        self.g = g = torch.Generator().manual_seed(seed)
         self.model, self.t = model, 0
+        #: draw new ``eps`` at every :meth:`reset` (every population of CMA-ES), so the
+        #: search cannot fit one set of draws; its members still share them
+        self.resample = resample
         #: the learner's augmentation ``z(x)`` (e.g. ``guard_feature=True``), the GP's inputs
         #: being ``[z; u]``
         self.augment = augment
@@ -322,6 +338,8 @@ class GPParticleStep:
 
     def reset(self) -> None:
         self.t = 0
+        if self.resample:
+            self.eps = torch.randn(self.eps.shape, generator=self.g)
 
     def step(self, x: Tensor, u: Tensor) -> Tensor:
         P, N, _ = x.shape

@@ -755,8 +755,11 @@ def guard_augmentation(gamma: float, dt: float):
     ``g`` changes sign. With the raw state as its inputs an axis-aligned ARD kernel
     sees that boundary as a diagonal through all four dimensions and smooths the
     strike's jump (the swap of the legs) into its neighbourhood, predicting partial
-    strikes that the walker cannot make; ``g`` as an input of its own can take a short
-    length-scale. The map is linear, so ``p(z)`` is exact for a Gaussian state.
+    strikes that the walker cannot make; with ``g`` as a fifth input the GP's
+    predictions away from its data are less exploitable (measured in
+    docs/compass_gait_experiment.md, *Model bias under the strongest search*; the
+    one-step error on the data is unchanged). The map is linear, so ``p(z)`` is exact
+    for a Gaussian state.
 
     Args:
         gamma: the slope angle of :mod:`walkers.compass_gait` (rad, positive downhill;
