@@ -48,6 +48,15 @@ from torchpilco.experiments import compass_gait as cg
 
 def main(argv=None):
     """Run the script; returns the learner (its data, model and optimised policy)."""
+    sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+    from compass_gait_oracle import (
+        GPParticleStep,
+        TrueCompassGait,
+        add_cmaes_arguments,
+        cmaes_search,
+        particle_objective,
+    )
+
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--coordinates", default="stance_swing", choices=tuple(cg.STATE_NAMES))
     p.add_argument("--propagator", default="moment_matching")
@@ -63,9 +72,7 @@ def main(argv=None):
         help="the loop's L-BFGS under --propagator, or CMA-ES on the GP's particles",
     )
     p.add_argument("--particles", type=int, default=10, help="with --search cmaes")
-    p.add_argument("--generations", type=int, default=600, help="with --search cmaes")
-    p.add_argument("--popsize", type=int, default=16, help="with --search cmaes")
-    p.add_argument("--sigma", type=float, default=0.3, help="with --search cmaes: step size")
+    add_cmaes_arguments(p, generations=600, sigma=0.3)  # with --search cmaes
     p.add_argument(
         "--resample",
         action="store_true",
@@ -92,13 +99,6 @@ def main(argv=None):
     learner = cg.make_learner(cfg)
     rng = np.random.default_rng(args.seed)
     env = learner.env
-    sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-    from compass_gait_oracle import (
-        GPParticleStep,
-        TrueCompassGait,
-        cmaes_search,
-        particle_objective,
-    )
 
     # 1. data from the noisy reference walker (the env's own reset distribution)
     def reference_action(obs: np.ndarray) -> np.ndarray:
@@ -123,8 +123,7 @@ def main(argv=None):
     learner.fit_model()
     if args.search == "cmaes":
         true = TrueCompassGait(env.unwrapped.params, cfg.dt)
-        rule = true._fallen if args.coordinates == "stance_swing" else true.fallen_left_right
-        falls = (rule, true.lying)
+        falls = true.falls(args.coordinates)
         step = GPParticleStep(
             learner.model,
             learner.horizon,

@@ -117,6 +117,11 @@ class TrueCompassGait:
         hip = p.l * torch.cos(y[..., :2] - p.gamma).amax(-1)
         return (hip < p.min_hip_height) | (y[..., :2].abs() > p.max_leg_angle).any(-1)
 
+    def falls(self, coordinates: str) -> tuple:
+        """``(fallen, lying)`` for :class:`GPParticleStep`'s ``absorb``, in ``coordinates``."""
+        rule = self._fallen if coordinates == "stance_swing" else self.fallen_left_right
+        return rule, self.lying
+
     def _rk4(self, y: Tensor, u: Tensor, h: Tensor | float) -> Tensor:
         k1 = self._rhs(y, u)
         k2 = self._rhs(y + 0.5 * h * k1, u)
@@ -374,30 +379,29 @@ def cmaes_loop(
             after a trial that lasts the whole current one (default: the config's only).
     """
     learner = cg.make_learner(cfg)
-    horizons = horizons or [cfg.horizon_seconds]
+    # one config per horizon: its step count and the test's cost window
+    stages = [
+        dataclasses.replace(cfg, horizon_seconds=h) for h in horizons or [cfg.horizon_seconds]
+    ]
     k = 0
-    learner.horizon = max(1, int(round(horizons[0] / cfg.dt)))
     falls = None
     if absorb:
-        true = TrueCompassGait(learner.env.unwrapped.params, cfg.dt)
-        rule = true._fallen if cfg.coordinates == "stance_swing" else true.fallen_left_right
-        falls = (rule, true.lying)
+        falls = TrueCompassGait(learner.env.unwrapped.params, cfg.dt).falls(cfg.coordinates)
     learner.initial_data()
     for it in range(1, iterations + 1):
         learner.fit_model()
-        H = learner.horizon
+        H = learner.horizon = stages[k].horizon
         step = GPParticleStep(
             learner.model, H, cfg.num_particles, cfg.seed + it, falls, learner.augment
         )
         res = cmaes_search(learner, generations, popsize, cfg.seed + it, sigma, model=step)
         ep = learner.rollout(H)
         learner.episodes.append(ep)
-        test_cfg = dataclasses.replace(cfg, horizon_seconds=H * cfg.dt)
-        test = cg.evaluate_policy(cg._policy_fn(learner), test_cfg, learner.cost)
+        test = cg.evaluate_policy(cg._policy_fn(learner), stages[k], learner.cost)
         yield {
             "seed": cfg.seed,
             "iteration": it,
-            "horizon": H * cfg.dt,
+            "horizon": stages[k].horizon_seconds,
             "predicted": res["best"],
             "incurred": float(ep.costs.mean()),
             "trial_seconds": ep.num_steps * cfg.dt,
@@ -406,9 +410,15 @@ def cmaes_loop(
         }
         if test["solved"]:
             return
-        if ep.num_steps >= H and k + 1 < len(horizons):
+        if ep.num_steps >= H and k + 1 < len(stages):
             k += 1
-            learner.horizon = max(1, int(round(horizons[k] / cfg.dt)))
+
+
+def add_cmaes_arguments(parser: argparse.ArgumentParser, generations: int, sigma: float) -> None:
+    """``--generations``, ``--popsize`` and ``--sigma`` of :func:`cmaes_search`."""
+    parser.add_argument("--generations", type=int, default=generations, help="CMA-ES generations")
+    parser.add_argument("--popsize", type=int, default=16, help="CMA-ES population")
+    parser.add_argument("--sigma", type=float, default=sigma, help="CMA-ES initial step size")
 
 
 def main(argv=None) -> None:
@@ -449,9 +459,7 @@ def main(argv=None) -> None:
         choices=("lbfgs", "cmaes"),
         help="the loop's L-BFGS on the particle objective, or CMA-ES on it (no gradients)",
     )
-    ap.add_argument("--generations", type=int, default=300, help="CMA-ES generations")
-    ap.add_argument("--popsize", type=int, default=16, help="CMA-ES population")
-    ap.add_argument("--sigma", type=float, default=1.0, help="CMA-ES initial step size")
+    add_cmaes_arguments(ap, generations=300, sigma=1.0)
     ap.add_argument(
         "--loop",
         type=int,
@@ -522,8 +530,8 @@ def main(argv=None) -> None:
             test = cg.evaluate_policy(cg._policy_fn(learner), cfg, learner.cost)
             emit({"seed": seed, "imitation_rmse": rmse, **summarize_test(test)})
         for H in horizons:
-            learner.horizon = max(1, int(round(H / cfg.dt)))
             test_cfg = dataclasses.replace(cfg, horizon_seconds=H)
+            learner.horizon = test_cfg.horizon
             for r in range(args.rounds):
                 if args.search == "cmaes":
 
