@@ -25,6 +25,13 @@ Usage::
         --particles 10 --generations 600     # CMA-ES on the GP's particles instead
     python benchmarks/compass_gait_model_bias.py --search cmaes --horizon 5 --episodes 6 \
         --set guard_feature=true             # the GP also sees the heel-strike guard
+    python benchmarks/compass_gait_model_bias.py --horizon 5 --episodes 6 --init imitate
+                                             # L-BFGS from a policy that already walks
+
+``--init imitate`` starts the policy search from a least-squares fit of the policy to the
+hand-made walker (which walks from most test starts) instead of a fresh standard-normal
+draw, and prints its predicted and measured cost first: does the search on the model
+keep a walk it is given?
 
 ``--search cmaes`` uses the CMA-ES search of ``compass_gait_oracle.py`` (the GP's particles
 with common random numbers, fallen particles absorbed in a lying state of cost 1) and
@@ -54,7 +61,9 @@ def main(argv=None):
         TrueCompassGait,
         add_cmaes_arguments,
         cmaes_search,
+        imitate_reference,
         particle_objective,
+        summarize_test,
     )
 
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
@@ -71,6 +80,13 @@ def main(argv=None):
         choices=("lbfgs", "cmaes"),
         help="the loop's L-BFGS under --propagator, or CMA-ES on the GP's particles",
     )
+    p.add_argument(
+        "--init",
+        default="random",
+        choices=("random", "imitate"),
+        help="the policy's start: the experiment's standard-normal draw, or a least-squares "
+        "fit to the hand-made walker",
+    )
     p.add_argument("--particles", type=int, default=10, help="with --search cmaes")
     add_cmaes_arguments(p, generations=600, sigma=0.3)  # with --search cmaes
     p.add_argument(
@@ -82,6 +98,10 @@ def main(argv=None):
         "--set", nargs="*", default=[], metavar="KEY=VALUE", help="other CompassGaitConfig fields"
     )
     args = p.parse_args(argv)
+    if args.init == "imitate" and args.coordinates != "stance_swing":
+        p.error(
+            "--init imitate fits the policy on stance/swing states: use --coordinates stance_swing"
+        )
 
     torch.set_default_dtype(torch.float64)
     torch.set_num_threads(1)
@@ -118,9 +138,20 @@ def main(argv=None):
     del learner._policy_action
     print(f"data: {learner.data_seconds:.1f} s, {learner.num_transitions} transitions")
 
-    # 2. model and a fresh policy
+    # 2. model, and the policy: a fresh draw, or (--init imitate) the hand-made walker fitted
     t0 = time.perf_counter()
     learner.fit_model()
+    if args.init == "imitate":
+        rmse = imitate_reference(learner, cfg)
+        with torch.no_grad():
+            before = float(learner.objective())
+        start = summarize_test(cg.evaluate_policy(cg._policy_fn(learner), cfg))
+        print(
+            f"start: the hand-made walker imitated (RMSE {rmse:.2f} N m): predicted cost per "
+            f"step {before:.3f} ({args.propagator if args.search == 'lbfgs' else 'particles'}), "
+            f"measured {start['test_cost']:.3f}; {start['successes']}/{cfg.test_starts} successes, "
+            f"steps {start['steps']:.1f} (mean)"
+        )
     if args.search == "cmaes":
         true = TrueCompassGait(env.unwrapped.params, cfg.dt)
         falls = true.falls(args.coordinates)

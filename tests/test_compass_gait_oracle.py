@@ -58,3 +58,20 @@ def test_fallen_state_costs_one(oracle):
     assert torch.equal(y, model.lying.expand(2, 4))
     assert torch.equal(model.step(y, torch.tensor([5.0, 5.0])), y)
     assert torch.all(cg.make_cost(cfg)(y) > 1 - 1e-5)  # what a fall costs in the evaluation
+
+
+def test_model_bias_script_starts_from_the_imitated_walker(capsys):
+    """``compass_gait_model_bias.py --init imitate``: the policy fitted to the hand-made
+    walker walks before the search (the start the script reports), in stance/swing only."""
+    path = os.path.join(os.path.dirname(_PATH), "compass_gait_model_bias.py")
+    spec = importlib.util.spec_from_file_location("compass_gait_model_bias", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    args = ["--horizon", "1", "--episodes", "1", "--init", "imitate", "--policy-iterations", "1"]
+    mod.main(args)
+    start = [ln for ln in capsys.readouterr().out.splitlines() if ln.startswith("start:")]
+    assert len(start) == 1
+    successes = int(start[0].split("successes")[0].split(";")[-1].split("/")[0])
+    assert successes >= 5  # the reference walker itself: 9 of 10
+    with pytest.raises(SystemExit):
+        mod.main(["--init", "imitate", "--coordinates", "left_right"])
