@@ -68,7 +68,11 @@ def test_model_bias_script_starts_from_the_imitated_walker(capsys):
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
     args = ["--horizon", "1", "--episodes", "1", "--init", "imitate", "--policy-iterations", "1"]
-    mod.main(args)
+    threads = torch.get_num_threads()
+    try:
+        mod.main(args)  # sets one torch thread for itself
+    finally:
+        torch.set_num_threads(threads)
     start = [ln for ln in capsys.readouterr().out.splitlines() if ln.startswith("start:")]
     assert len(start) == 1
     successes = int(start[0].split("successes")[0].split(";")[-1].split("/")[0])
