@@ -14,13 +14,19 @@ from torchpilco.experiments import compass_gait as cg
 _PATH = os.path.join(os.path.dirname(__file__), "..", "benchmarks", "compass_gait_oracle.py")
 
 
-@pytest.fixture(scope="module")
-def oracle():
-    """The benchmark script as a module (it is not a package)."""
-    spec = importlib.util.spec_from_file_location("compass_gait_oracle", _PATH)
+def _script(name: str):
+    """A benchmark script as a module (benchmarks/ is not a package)."""
+    path = os.path.join(os.path.dirname(_PATH), f"{name}.py")
+    spec = importlib.util.spec_from_file_location(name, path)
+    assert spec is not None and spec.loader is not None, path
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
     return mod
+
+
+@pytest.fixture(scope="module")
+def oracle():
+    return _script("compass_gait_oracle")
 
 
 def test_true_model_matches_the_env_one_step(oracle):
@@ -63,10 +69,7 @@ def test_fallen_state_costs_one(oracle):
 def test_model_bias_script_starts_from_the_imitated_walker(capsys):
     """``compass_gait_model_bias.py --init imitate``: the policy fitted to the hand-made
     walker walks before the search (the start the script reports), in stance/swing only."""
-    path = os.path.join(os.path.dirname(_PATH), "compass_gait_model_bias.py")
-    spec = importlib.util.spec_from_file_location("compass_gait_model_bias", path)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
+    mod = _script("compass_gait_model_bias")
     args = ["--horizon", "1", "--episodes", "1", "--init", "imitate", "--policy-iterations", "1"]
     threads = torch.get_num_threads()
     try:
