@@ -24,6 +24,8 @@ Usage::
         --horizon 5 --particles 5 --absorb-falls     # the GP loop with CMA-ES
     python benchmarks/compass_gait_oracle.py --loop 15 --generations 300 --sigma 0.3 \
         --horizon 2,3,5 --particles 10 --absorb-falls --set guard_feature=true
+    python benchmarks/compass_gait_oracle.py --loop 8 ... --out runs/cmaes_loop      # checkpoints
+    python benchmarks/compass_gait_oracle.py --loop 8 ... --out runs/cmaes_loop --resume
 
 ``--search cmaes`` and ``--loop`` need the ``cma`` package (``pip install -e ".[benchmarks]"``).
 """
@@ -34,6 +36,7 @@ import argparse
 import dataclasses
 import json
 import math
+import os
 import time
 
 import numpy as np
@@ -367,6 +370,8 @@ def cmaes_loop(
     sigma: float,
     absorb: bool,
     horizons: list[float] | None = None,
+    out: str | None = None,
+    resume: bool = False,
 ):
     """The PILCO loop with CMA-ES on the GP's particle objective instead of L-BFGS.
 
@@ -377,18 +382,46 @@ def cmaes_loop(
     Args:
         horizons: seconds of the objective, in turn: the loop moves on to the next one
             after a trial that lasts the whole current one (default: the config's only).
+        out: a folder for a checkpoint after every iteration (the learner's, see
+            :meth:`~torchpilco.PILCO.save`, and ``loop.json`` with the iteration, the
+            horizon stage and the rows so far), or None.
+        resume: continue from the checkpoint in ``out``: its rows are yielded again
+            (marked ``"resumed": True``), then the loop goes on from the next
+            iteration, as the uninterrupted run would (every random number of an
+            iteration derives from the seed and the iteration, or is in the checkpoint).
     """
     learner = cg.make_learner(cfg)
     # one config per horizon: its step count and the test's cost window
     stages = [
         dataclasses.replace(cfg, horizon_seconds=h) for h in horizons or [cfg.horizon_seconds]
     ]
-    k = 0
+    k, first, rows = 0, 1, []
     falls = None
     if absorb:
         falls = TrueCompassGait(learner.env.unwrapped.params, cfg.dt).falls(cfg.coordinates)
-    learner.initial_data()
-    for it in range(1, iterations + 1):
+    if resume:
+        if out is None:
+            raise ValueError("resume needs the checkpoint folder (out)")
+        path = os.path.join(out, LOOP_FILE)
+        if not os.path.exists(path):
+            raise FileNotFoundError(f"no loop checkpoint at {path}")
+        with open(path) as f:
+            saved = json.load(f)
+        if [s.horizon_seconds for s in stages] != saved["horizons"]:
+            raise ValueError(
+                f"the checkpoint's horizons are {saved['horizons']}, "
+                f"not {[s.horizon_seconds for s in stages]}"
+            )
+        k, first, rows = saved["stage"], saved["iteration"] + 1, saved["rows"]
+        learner.horizon = stages[k].horizon  # as when the checkpoint was written
+        learner.resume(out)
+        for row in rows:
+            yield {**row, "resumed": True}
+        if rows and rows[-1]["solved"]:
+            return
+    else:
+        learner.initial_data()
+    for it in range(first, iterations + 1):
         learner.fit_model()
         H = learner.horizon = stages[k].horizon
         step = GPParticleStep(
@@ -398,7 +431,7 @@ def cmaes_loop(
         ep = learner.rollout(H)
         learner.episodes.append(ep)
         test = cg.evaluate_policy(cg._policy_fn(learner), stages[k], learner.cost)
-        yield {
+        row = {
             "seed": cfg.seed,
             "iteration": it,
             "horizon": stages[k].horizon_seconds,
@@ -407,11 +440,30 @@ def cmaes_loop(
             "trial_seconds": ep.num_steps * cfg.dt,
             "data_seconds": learner.data_seconds,
             **summarize_test(test),
+            "solved": bool(test["solved"]),
         }
+        rows.append(row)
+        if ep.num_steps >= H and k + 1 < len(stages) and not test["solved"]:
+            k += 1
+            learner.horizon = stages[k].horizon  # the checkpoint holds the next stage's
+        if out is not None:
+            _save_loop(learner, out, it, k, [s.horizon_seconds for s in stages], rows)
+        yield row
         if test["solved"]:
             return
-        if ep.num_steps >= H and k + 1 < len(stages):
-            k += 1
+
+
+#: the loop's own part of a :func:`cmaes_loop` checkpoint (beside the learner's)
+LOOP_FILE = "loop.json"
+
+
+def _save_loop(learner, out: str, iteration: int, stage: int, horizons, rows) -> None:
+    """The learner's checkpoint and ``loop.json`` (written atomically, after it)."""
+    learner.save(out)
+    tmp = os.path.join(out, LOOP_FILE + ".tmp")
+    with open(tmp, "w") as f:
+        json.dump({"iteration": iteration, "stage": stage, "horizons": horizons, "rows": rows}, f)
+    os.replace(tmp, os.path.join(out, LOOP_FILE))
 
 
 def add_cmaes_arguments(parser: argparse.ArgumentParser, generations: int, sigma: float) -> None:
@@ -480,8 +532,20 @@ def main(argv=None) -> None:
         choices=("stance_swing", "left_right"),
         help="with --loop: the learner's state (the oracle needs stance_swing)",
     )
+    ap.add_argument(
+        "--out",
+        default="",
+        help="with --loop: checkpoint every iteration into OUT/seed_S (the learner and loop.json)",
+    )
+    ap.add_argument(
+        "--resume", action="store_true", help="with --loop and --out: continue from the checkpoints"
+    )
     ap.add_argument("--json", default="", help="write the results here")
     args = ap.parse_args(argv)
+    if (args.out or args.resume) and not args.loop:
+        raise SystemExit("--out and --resume are for --loop")
+    if args.resume and not args.out:
+        raise SystemExit("--resume needs --out (the checkpoints' folder)")
 
     torch.set_default_dtype(torch.float64)
     torch.set_num_threads(1)
@@ -507,6 +571,7 @@ def main(argv=None) -> None:
             progress=False,
         )
         if args.loop:
+            out = os.path.join(args.out, f"seed_{seed}") if args.out else None
             loop = cmaes_loop(
                 cfg,
                 args.loop,
@@ -515,6 +580,11 @@ def main(argv=None) -> None:
                 args.sigma,
                 args.absorb_falls,
                 horizons,
+                out=out,
+                # a seed of the study that had not started yet starts afresh
+                resume=out is not None
+                and args.resume
+                and os.path.exists(os.path.join(out, LOOP_FILE)),
             )
             for row in loop:
                 emit(row)

@@ -82,3 +82,31 @@ def test_model_bias_script_starts_from_the_imitated_walker(capsys):
     assert successes >= 5  # the reference walker itself: 9 of 10
     with pytest.raises(SystemExit):
         mod.main(["--init", "imitate", "--coordinates", "left_right"])
+
+
+def test_cmaes_loop_resumes_where_it_stopped(oracle, tmp_path):
+    """``--loop`` checkpoints every iteration: a run stopped after one iteration and
+    resumed gives the rows of the uninterrupted run; a resume needs the checkpoint."""
+    pytest.importorskip("cma")
+    cfg = cg.CompassGaitConfig(
+        coordinates="stance_swing", propagator="particles", num_particles=3, smoke=True
+    ).effective()
+
+    def run(iterations, out=None, resume=False):
+        loop = oracle.cmaes_loop(cfg, iterations, 2, 4, 0.3, True, [0.2, 0.3], out, resume)
+        return list(loop)
+
+    straight = run(2)
+    first = run(1, str(tmp_path))
+    assert (tmp_path / oracle.LOOP_FILE).exists()
+    resumed = run(2, str(tmp_path), resume=True)
+    assert [r.pop("resumed", False) for r in resumed] == [True, False]
+    assert first == resumed[:1]
+    for a, b in zip(straight, resumed, strict=True):
+        assert a.keys() == b.keys()
+        for key in a:
+            assert a[key] == pytest.approx(b[key], rel=1e-9, abs=1e-12), key
+    with pytest.raises(FileNotFoundError, match="no loop checkpoint"):
+        run(2, str(tmp_path / "empty"), resume=True)
+    with pytest.raises(ValueError, match="horizons"):
+        list(oracle.cmaes_loop(cfg, 2, 2, 4, 0.3, True, [0.2], str(tmp_path), True))
