@@ -13,7 +13,8 @@ optimiser exploits the error (model bias). This script separates the two:
 3. print the predicted expected cost per time step against the cost measured on the
    true walker from the 10 test starts, and the test's steps and distances (with
    ``--search cmaes`` also the found policy's objective on 500 fresh particles of the
-   GP and, in stance/swing coordinates, on the true dynamics).
+   GP and, in stance/swing coordinates, on the true dynamics; with L-BFGS the objective
+   before and after the search and its number of evaluations).
 
 A predicted cost far below the measured one means model bias.
 
@@ -164,12 +165,22 @@ def main(argv=None):
             learner.augment,
             args.resample,
         )
+        t_search = time.perf_counter()
+
+        def log(gen: int, best: float, median: float) -> None:  # progress, every 25 generations
+            print(
+                f"CMA-ES generation {gen + 1}/{args.generations}: best {best:.3f}, "
+                f"median {median:.3f} ({time.perf_counter() - t_search:.0f} s)",
+                flush=True,
+            )
+
         res = cmaes_search(
             learner,
             args.generations,
             args.popsize,
             args.seed,
             args.sigma,
+            log,
             model=step,
             keep="mean" if args.resample else "best",
         )
@@ -191,6 +202,12 @@ def main(argv=None):
     else:
         opt = learner.optimize_policy()
         label = args.propagator
+        print(
+            f"L-BFGS: objective {opt['objective_before']:.3f} -> {opt['objective_after']:.3f} "
+            f"in {opt['evaluations']} evaluations"
+            + (f"; crashed ({opt['message']})" if opt["crashed"] else "")
+            + (f"; {opt['rejected']} steps rejected" if opt["rejected"] else "")
+        )
     print(f"fit + optimisation: {time.perf_counter() - t0:.0f} s")
 
     # 3. predicted against measured

@@ -76,8 +76,11 @@ def test_model_bias_script_starts_from_the_imitated_walker(capsys):
         mod.main(args)  # sets one torch thread for itself
     finally:
         torch.set_num_threads(threads)
-    start = [ln for ln in capsys.readouterr().out.splitlines() if ln.startswith("start:")]
+    out = capsys.readouterr().out.splitlines()
+    start = [ln for ln in out if ln.startswith("start:")]
     assert len(start) == 1
+    # the search's own account: its objective before and after, and its evaluations
+    assert sum(ln.startswith("L-BFGS: objective ") and "evaluations" in ln for ln in out) == 1
     successes = int(start[0].split("successes")[0].split(";")[-1].split("/")[0])
     assert successes >= 5  # the reference walker itself: 9 of 10
     with pytest.raises(SystemExit):
