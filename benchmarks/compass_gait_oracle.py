@@ -415,6 +415,11 @@ def cmaes_loop(
         k, first, rows = saved["stage"], saved["iteration"] + 1, saved["rows"]
         learner.horizon = stages[k].horizon  # as when the checkpoint was written
         learner.resume(out)
+        if learner.iteration != saved["iteration"]:  # stopped between the two files
+            raise ValueError(
+                f"the learner's checkpoint in {out} is at iteration {learner.iteration} but "
+                f"{LOOP_FILE} at {saved['iteration']}: start afresh (without resume)"
+            )
         for row in rows:
             yield {**row, "resumed": True}
         if rows and rows[-1]["solved"]:
@@ -446,6 +451,7 @@ def cmaes_loop(
         if ep.num_steps >= H and k + 1 < len(stages) and not test["solved"]:
             k += 1
             learner.horizon = stages[k].horizon  # the checkpoint holds the next stage's
+        learner.iteration = it  # saved with the learner: checks loop.json on resume
         if out is not None:
             _save_loop(learner, out, it, k, [s.horizon_seconds for s in stages], rows)
         yield row

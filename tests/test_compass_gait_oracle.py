@@ -113,3 +113,9 @@ def test_cmaes_loop_resumes_where_it_stopped(oracle, tmp_path):
         run(2, str(tmp_path / "empty"), resume=True)
     with pytest.raises(ValueError, match="horizons"):
         list(oracle.cmaes_loop(cfg, 2, 2, 4, 0.3, True, [0.2], str(tmp_path), True))
+    # stopped after the learner's checkpoint but before loop.json: refused, not garbled
+    loop_json = (tmp_path / oracle.LOOP_FILE).read_text()
+    run(3, str(tmp_path), resume=True)
+    (tmp_path / oracle.LOOP_FILE).write_text(loop_json)
+    with pytest.raises(ValueError, match="at iteration 3 but"):
+        run(4, str(tmp_path), resume=True)
