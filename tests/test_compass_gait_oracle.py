@@ -89,7 +89,8 @@ def test_model_bias_script_starts_from_the_imitated_walker(capsys):
 
 def test_cmaes_loop_resumes_where_it_stopped(oracle, tmp_path):
     """``--loop`` checkpoints every iteration: a run stopped after one iteration and
-    resumed gives the rows of the uninterrupted run; a resume needs the checkpoint."""
+    resumed gives the rows of the uninterrupted run (across a change of the horizon
+    stage); a resume needs a checkpoint of the same horizons, written whole."""
     pytest.importorskip("cma")
     cfg = cg.CompassGaitConfig(
         coordinates="stance_swing", propagator="particles", num_particles=3, smoke=True
@@ -100,6 +101,7 @@ def test_cmaes_loop_resumes_where_it_stopped(oracle, tmp_path):
         return list(loop)
 
     straight = run(2)
+    assert [r["horizon"] for r in straight] == [0.2, 0.3]  # the stage moved on
     first = run(1, str(tmp_path))
     assert (tmp_path / oracle.LOOP_FILE).exists()
     resumed = run(2, str(tmp_path), resume=True)
