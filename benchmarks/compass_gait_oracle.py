@@ -392,9 +392,8 @@ def cmaes_loop(
     """
     learner = cg.make_learner(cfg)
     # one config per horizon: its step count and the test's cost window
-    stages = [
-        dataclasses.replace(cfg, horizon_seconds=h) for h in horizons or [cfg.horizon_seconds]
-    ]
+    seconds = list(horizons or [cfg.horizon_seconds])
+    stages = [dataclasses.replace(cfg, horizon_seconds=h) for h in seconds]
     k, first, rows = 0, 1, []
     falls = None
     if absorb:
@@ -407,11 +406,8 @@ def cmaes_loop(
             raise FileNotFoundError(f"no loop checkpoint at {path}")
         with open(path) as f:
             saved = json.load(f)
-        if [s.horizon_seconds for s in stages] != saved["horizons"]:
-            raise ValueError(
-                f"the checkpoint's horizons are {saved['horizons']}, "
-                f"not {[s.horizon_seconds for s in stages]}"
-            )
+        if seconds != saved["horizons"]:
+            raise ValueError(f"the checkpoint's horizons are {saved['horizons']}, not {seconds}")
         k, first, rows = saved["stage"], saved["iteration"] + 1, saved["rows"]
         learner.horizon = stages[k].horizon  # as when the checkpoint was written
         learner.resume(out)
@@ -453,7 +449,7 @@ def cmaes_loop(
             learner.horizon = stages[k].horizon  # the checkpoint holds the next stage's
         learner.iteration = it  # saved with the learner: checks loop.json on resume
         if out is not None:
-            _save_loop(learner, out, it, k, [s.horizon_seconds for s in stages], rows)
+            _save_loop(learner, out, it, k, seconds, rows)
         yield row
         if test["solved"]:
             return
