@@ -33,6 +33,7 @@ from walkers.compass_gait import (
     swing_dynamics,
     swing_foot_clearance,
     swing_foot_position,
+    toe_off_impact_map,
     walker_geometry,
 )
 from walkers.rendering import (
@@ -388,6 +389,38 @@ def test_impact_conserves_angular_momentum(gamma):
     # 4. The collision is inelastic: kinetic energy is lost, angles are swapped.
     assert np.all(kinetic_energy(post, p) < kinetic_energy(pre, p))
     np.testing.assert_array_equal(post[:, :2], pre[:, [1, 0]])
+
+
+def test_toe_off_impact_adds_the_push_offs_momentum():
+    """The push-off ``P`` along the trailing leg, in the same instant as the collision:
+    with ``P = 0`` the plain impact map; otherwise the whole walker's angular momentum
+    about the new contact changes by the push's moment about it, the trailing leg's about
+    the hip not at all (the push acts along that leg, through the hip)."""
+    rng = np.random.default_rng(6)
+    p = CompassGaitParams()
+    pre = _pre_impact_states(rng, p, 25)
+    np.testing.assert_allclose(toe_off_impact_map(pre, p, 0.0), impact_map(pre, p), atol=1e-13)
+    P = 3.0
+    pushed = CompassGaitParams(toe_off_impulse=P)
+    post = impact_map(pre, pushed)  # the params' impulse, through the plain entry point
+    np.testing.assert_array_equal(post, toe_off_impact_map(pre, p, P))
+    contact = swing_foot_position(pre, p)
+    e_t = np.stack([np.sin(pre[:, 0]), np.cos(pre[:, 0])], axis=1)  # trailing foot -> hip
+    d = -contact  # the trailing foot relative to the contact point
+    moment = P * (d[:, 0] * e_t[:, 1] - d[:, 1] * e_t[:, 0])
+    h_pre = angular_momentum(pre, p, point=contact)
+    np.testing.assert_allclose(angular_momentum(post, p), h_pre + moment, rtol=1e-12, atol=1e-12)
+    r_pre, v_pre = point_mass_kinematics(pre, p)
+    r_post, v_post = point_mass_kinematics(post, p)
+
+    def trailing(r, v, j):
+        d = r[:, j] - r[:, 1]
+        return p.m * (d[:, 0] * v[:, j, 1] - d[:, 1] * v[:, j, 0])
+
+    np.testing.assert_allclose(trailing(r_post, v_post, 2), trailing(r_pre, v_pre, 0), atol=1e-12)
+    np.testing.assert_array_equal(post[:, :2], pre[:, [1, 0]])
+    with pytest.raises(ValueError, match="toe_off_impulse"):
+        CompassGaitParams(toe_off_impulse=-1.0)
 
 
 def test_contact_near_mid_stance_is_ignored():

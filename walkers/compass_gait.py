@@ -48,6 +48,7 @@ __all__ = [
     "heel_strike_guard",
     "hip_kinematics",
     "impact_map",
+    "toe_off_impact_map",
     "kinetic_energy",
     "left_right_to_stance_swing",
     "mass_matrix",
@@ -93,6 +94,11 @@ class CompassGaitParams:
             (m, measured along the slope normal).
         max_leg_angle: the walker has fallen when a leg is further than this from the true
             vertical (rad).
+        toe_off_impulse: an impulse (N s) that the trailing leg pushes off the ground with,
+            along its own axis, at every heel strike, at the instant of the collision (the
+            actuated compass gait of Byl and Tedrake, ICRA 2008, the reference the paper
+            gives for the walker's dynamics and contact model). 0, the default, is the
+            plain hip-actuated walker.
     """
 
     gamma: float = -math.pi / 180.0
@@ -106,8 +112,14 @@ class CompassGaitParams:
     alpha_min: float = 0.02
     min_hip_height: float = 0.7
     max_leg_angle: float = math.pi / 2.0
+    toe_off_impulse: float = 0.0
 
     def __post_init__(self) -> None:
+        if not (math.isfinite(self.toe_off_impulse) and self.toe_off_impulse >= 0):
+            raise ValueError(
+                "CompassGaitParams.toe_off_impulse must be finite and non-negative, "
+                f"got {self.toe_off_impulse!r}"
+            )
         for name in ("gamma", "l", "a", "b", "m", "m_h", "g", "max_torque", "alpha_min"):
             value = getattr(self, name)
             if not isinstance(value, (int, float)) or not math.isfinite(value):
@@ -299,6 +311,8 @@ def impact_map(state: Any, params: CompassGaitParams) -> np.ndarray:
     Angular momentum of the whole walker about the new contact point and of the trailing leg
     about the hip are conserved, ``Q+ [dth_sw+, dth_st+] = Q- [dth_sw-, dth_st-]`` with the
     ``Q`` matrices of math.md Sec. 8; the angles swap, ``th_st+ = th_sw-, th_sw+ = th_st-``.
+    With ``params.toe_off_impulse > 0`` the trailing leg's push-off acts in the same instant
+    (:func:`toe_off_impact_map`).
 
     Args:
         state: `... x 4` pre-impact stance/swing state.
@@ -307,6 +321,8 @@ def impact_map(state: Any, params: CompassGaitParams) -> np.ndarray:
     Returns:
         `... x 4` post-impact stance/swing state (in the new roles).
     """
+    if params.toe_off_impulse > 0:
+        return toe_off_impact_map(state, params)
     y = _as_state(state)
     p = params
     th_st, th_sw, d_st, d_sw = y[..., 0], y[..., 1], y[..., 2], y[..., 3]
@@ -327,6 +343,71 @@ def impact_map(state: Any, params: CompassGaitParams) -> np.ndarray:
     d_sw_new = (qp22 * h1 - qp12 * h2) / det
     d_st_new = (qp11 * h2 - qp21 * h1) / det
     return np.stack(np.broadcast_arrays(th_sw, th_st, d_st_new, d_sw_new), axis=-1)
+
+
+def toe_off_impact_map(
+    state: Any, params: CompassGaitParams, impulse: float | None = None
+) -> np.ndarray:
+    """Heel strike with a push-off: the collision of the leading foot and an axial impulse
+    of the trailing leg on the ground, in the same instant (Byl and Tedrake, ICRA 2008).
+
+    In floating-base coordinates ``q = [x_f, y_f, th_st, th_sw]`` (``x_f, y_f`` the
+    trailing, i.e. stance, foot) with the point masses' mass matrix ``M(q)``, the impulses
+    change the velocities by ``M (dq+ - dq-) = J_t^T e_t P + J_l^T Lambda``: ``P`` along
+    the trailing leg (foot to hip, ``e_t = [sin th_st, cos th_st]``) at the trailing foot
+    (``J_t = [I, 0, 0]``), and the ground's impulse ``Lambda`` (2-D) on the leading foot,
+    perfectly inelastic, ``J_l dq+ = 0``. With ``P = 0`` this is :func:`impact_map`'s
+    collision (the trailing foot leaves the ground either way).
+
+    Args:
+        state: `... x 4` pre-impact stance/swing state.
+        params: walker parameters.
+        impulse: ``P`` (N s); default ``params.toe_off_impulse``.
+
+    Returns:
+        `... x 4` post-impact stance/swing state (in the new roles).
+    """
+    y = _as_state(state)
+    p = params
+    P = p.toe_off_impulse if impulse is None else float(impulse)
+    th_st, th_sw, d_st, d_sw = y[..., 0], y[..., 1], y[..., 2], y[..., 3]
+    batch = y.shape[:-1]
+
+    # 1. Jacobians (`... x 2 x 4`) of the three point masses and of the leading foot
+    def col(v: np.ndarray) -> np.ndarray:
+        return np.stack([np.cos(v), -np.sin(v)], axis=-1)  # d[sin v, cos v]/dv
+
+    eye = np.broadcast_to(np.eye(2), (*batch, 2, 2))
+    zero = np.zeros((*batch, 2))
+
+    def jac(k_st: float, k_sw: float) -> np.ndarray:
+        return np.concatenate(
+            [eye, (k_st * col(th_st))[..., None], (k_sw * col(th_sw))[..., None]], axis=-1
+        )
+
+    J_leg_st = jac(p.a, 0.0)  # f + a e_st
+    J_hip = jac(p.l, 0.0)  # f + l e_st
+    J_leg_sw = jac(p.l, -p.b)  # hip - b e_sw
+    J_lead = jac(p.l, -p.l)  # hip - l e_sw
+    # 2. M = sum_k m_k J_k^T J_k  (`... x 4 x 4`)
+    M = sum(
+        m * np.swapaxes(J, -1, -2) @ J
+        for m, J in ((p.m, J_leg_st), (p.m_h, J_hip), (p.m, J_leg_sw))
+    )
+    # 3. [M, -J_l^T; J_l, 0] [dq+; Lambda] = [M dq- + J_t^T e_t P; 0]
+    dq = np.stack(np.broadcast_arrays(zero[..., 0], zero[..., 1], d_st, d_sw), axis=-1)
+    rhs_top = (M @ dq[..., None])[..., 0]
+    rhs_top = rhs_top + np.concatenate(
+        [P * np.stack([np.sin(th_st), np.cos(th_st)], axis=-1), zero], axis=-1
+    )
+    A = np.zeros((*batch, 6, 6))
+    A[..., :4, :4] = M
+    A[..., :4, 4:] = -np.swapaxes(J_lead, -1, -2)
+    A[..., 4:, :4] = J_lead
+    b = np.concatenate([rhs_top, np.zeros((*batch, 2))], axis=-1)
+    sol = np.linalg.solve(A, b[..., None])[..., 0]
+    # 4. The leading leg is the new stance leg; angular velocities are those of the legs.
+    return np.stack(np.broadcast_arrays(th_sw, th_st, sol[..., 3], sol[..., 2]), axis=-1)
 
 
 def point_mass_kinematics(state: Any, params: CompassGaitParams) -> tuple[np.ndarray, np.ndarray]:
