@@ -44,6 +44,12 @@ objective's gradient grows with the horizon and stops predicting anything beyond
 step (the "curse of chaos" of reparameterised gradients, Parmas et al., PIPPS, ICML
 2018), while moment matching's stays smooth.
 
+``--probe-estimators`` asks, at the same point, whether the particle gradient estimates
+are signal or noise: per horizon, the pathwise (reparameterised) and the
+total-propagation estimates (``ParticleSampling(gradient=...)``) from four seeds, the
+mean cosine between them, and the change of an objective of ``--eval-particles`` other
+particles along each estimate's negative direction.
+
 ``--search cmaes`` uses the CMA-ES search of ``compass_gait_oracle.py`` (the GP's particles
 with common random numbers, fallen particles absorbed in a lying state of cost 1) and
 needs the ``cma`` package (``pip install -e ".[benchmarks]"``).
@@ -117,6 +123,18 @@ def main(argv=None):
         "and propagator, at the policy's start",
     )
     p.add_argument(
+        "--probe-estimators",
+        action="store_true",
+        help="instead of the search: are the particle gradient estimators' (pathwise, total "
+        "propagation) gradients signal or noise, per horizon, at the policy's start",
+    )
+    p.add_argument(
+        "--eval-particles",
+        type=int,
+        default=1000,
+        help="with --probe-estimators: particles of the objective the estimates are tried on",
+    )
+    p.add_argument(
         "--set", nargs="*", default=[], metavar="KEY=VALUE", help="other CompassGaitConfig fields"
     )
     args = p.parse_args(argv)
@@ -180,6 +198,13 @@ def main(argv=None):
         seconds = [h for h in (1.0, 2.0, 3.0, 5.0) if h <= args.horizon + 1e-9]
         probe_gradient(learner, cfg.dt, seconds, cfg.num_particles, cfg.seed)
         return learner
+    if args.probe_estimators:
+        from gradient_probe import probe_estimators
+
+        seconds = [h for h in (1.0, 2.0, 3.0, 5.0) if h <= args.horizon + 1e-9]
+        seeds = [cfg.seed + k for k in range(4)]
+        probe_estimators(learner, cfg.dt, seconds, cfg.num_particles, seeds, args.eval_particles)
+        return learner
     if args.search == "cmaes":
         true = TrueCompassGait(env.unwrapped.params, cfg.dt)
         falls = true.falls(args.coordinates)
@@ -229,8 +254,9 @@ def main(argv=None):
     else:
         opt = learner.optimize_policy()
         label = args.propagator
+        name = {"lbfgs": "L-BFGS", "adam": "Adam"}[cfg.optimizer]
         print(
-            f"L-BFGS: objective {opt['objective_before']:.3f} -> {opt['objective_after']:.3f} "
+            f"{name}: objective {opt['objective_before']:.3f} -> {opt['objective_after']:.3f} "
             f"in {opt['evaluations']} evaluations"
             + (f"; crashed ({opt['message']})" if opt["crashed"] else "")
             + (f"; {opt['rejected']} steps rejected" if opt["rejected"] else "")

@@ -98,6 +98,109 @@ def probe_gradient(
     return rows
 
 
+#: steps along a gradient estimate's negative direction, for :func:`probe_estimators`
+DESCENT_STEPS = (1e-3, 1e-2, 1e-1, 1.0)
+
+
+def probe_estimators(
+    learner,
+    dt: float,
+    seconds: Sequence[float],
+    num_particles: int,
+    seeds: Sequence[int],
+    eval_particles: int,
+    estimators: Sequence[str] = ("reparameterization", "total_propagation"),
+) -> list[dict]:
+    """Are a particle gradient estimator's gradients signal or noise? Print and return it.
+
+    For each estimator and horizon, the gradient of the particle objective at the
+    learner's policy with ``num_particles`` particles, once per seed of ``seeds``:
+
+    * ``cosine``: the mean cosine between the estimates of different seeds (about 0
+      when the estimates are noise, 1 when they agree);
+    * ``descent``: for each of :data:`DESCENT_STEPS` ``t``, the change of the
+      objective estimated with ``eval_particles`` other particles (seed 10**6) at
+      ``theta - t g / |g|``, averaged over the seeds' ``g`` (negative: the estimates
+      point downhill on the expected objective).
+
+    Args:
+        learner: a :class:`~torchpilco.PILCO` with data, a fitted model and a policy;
+            its propagator, horizon and policy are restored afterwards.
+        dt: the control period (s).
+        seconds: the horizons (s).
+        num_particles: particles per gradient estimate.
+        seeds: seeds of the estimates (at least 2).
+        eval_particles: particles of the evaluation objective.
+        estimators: ``ParticleSampling(gradient=...)`` values.
+
+    Returns:
+        One dict per (estimator, horizon) with ``estimator``, ``seconds``,
+        ``gradient_norm`` (mean over seeds), ``cosine`` and ``descent``.
+    """
+    from torchpilco import ParticleSampling
+
+    if len(seeds) < 2:
+        raise ValueError("probe_estimators needs at least two seeds")
+    params = [p for p in learner.policy.parameters() if p.requires_grad]
+    theta = parameters_to_vector(params).detach().clone()
+
+    def set_theta(th: torch.Tensor) -> None:
+        with torch.no_grad():
+            vector_to_parameters(th, params)
+
+    own_propagator, own_horizon = learner.propagator, learner.horizon
+    evaluator = ParticleSampling(eval_particles, seed=10**6)
+    rows = []
+    print(
+        f"gradient estimates from {num_particles} particles, {len(seeds)} seeds: mean cosine "
+        f"between seeds; change of the {eval_particles}-particle objective along -g/|g| for "
+        "steps " + ", ".join(f"{t:g}" for t in DESCENT_STEPS)
+    )
+    try:
+        for H in seconds:
+            learner.horizon = int(round(H / dt))
+            set_theta(theta)
+            learner.propagator = evaluator
+            with torch.no_grad():
+                J0 = float(learner.objective())
+            for est in estimators:
+                # 1. one estimate per seed
+                grads = []
+                for s in seeds:
+                    learner.propagator = ParticleSampling(num_particles, seed=s, gradient=est)
+                    set_theta(theta)
+                    J = learner.objective()
+                    grads.append(parameters_to_vector(torch.autograd.grad(J, params)))
+                G = torch.stack(grads)
+                U = G / G.norm(dim=1, keepdim=True)
+                C = U @ U.T
+                k = len(seeds)
+                cosine = float((C.sum() - C.diagonal().sum()) / (k * (k - 1)))
+                # 2. the evaluation objective along each estimate's negative direction
+                learner.propagator = evaluator
+                descent = []
+                for t in DESCENT_STEPS:
+                    changes = []
+                    for u in U:
+                        set_theta(theta - t * u)
+                        with torch.no_grad():
+                            changes.append(float(learner.objective()) - J0)
+                    descent.append(sum(changes) / len(changes))
+                row = {"estimator": est, "seconds": float(H), "objective": J0}
+                row |= {"gradient_norm": float(G.norm(dim=1).mean())}
+                row |= {"cosine": cosine, "descent": descent}
+                rows.append(row)
+                print(
+                    f"{est:>20} {H:g} s: objective {J0:.4f}, |g| {row['gradient_norm']:.3g}, "
+                    f"cosine {cosine:+.2f}; " + " ".join(f"{d:+.4f}" for d in descent),
+                    flush=True,
+                )
+    finally:
+        set_theta(theta)
+        learner.propagator, learner.horizon = own_propagator, own_horizon
+    return rows
+
+
 def main(argv=None) -> list[dict]:
     """The cart-pole probe: ``--iterations`` of the particle loop, then the probe."""
     from torchpilco.experiments import cartpole

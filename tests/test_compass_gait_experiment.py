@@ -235,11 +235,27 @@ def test_parse_seeds_and_bad_config():
         ("initial_mean", (0.0, 1.0)),
         ("success_min", 11),
         ("backend", "slurm"),
+        ("particle_gradient", "pathwise"),
     ):
         with pytest.raises(ValueError, match=field):
             CompassGaitConfig(**{field: value}).validate()
     with pytest.raises(ValueError, match="backend"):
         run_study(CompassGaitConfig(), [0], backend="slurm")
+
+
+def test_particle_gradient_setting_reaches_the_learner():
+    """``particle_gradient`` gives the learner that estimator, fresh random numbers and
+    an optimiser that keeps its last point; the default keeps the pathwise gradient."""
+    cfg = CompassGaitConfig(
+        propagator="particles", particle_gradient="total_propagation", optimizer="adam"
+    )
+    learner = cg.make_learner(cfg)
+    assert learner.propagator.gradient == "total_propagation"
+    assert not learner.propagator.common_random_numbers
+    assert learner.config.keep == "last" and learner.config.optimizer == "adam"
+    default = cg.make_learner(CompassGaitConfig(propagator="particles"))
+    assert default.propagator.gradient == "reparameterization"
+    assert default.propagator.common_random_numbers and default.config.keep == "best"
 
 
 def test_guard_feature_marks_the_heel_strikes():

@@ -143,3 +143,27 @@ def test_model_bias_script_probes_the_gradient(capsys):
         assert abs(ratios[1] - 1) < 0.2  # t = 1e-7
     assert not any(ln.startswith("L-BFGS") for ln in out)  # no search
     assert learner.horizon == 10
+
+
+def test_model_bias_script_probes_the_gradient_estimators(capsys):
+    """``--probe-estimators``: per estimator and horizon, the cosine between the gradient
+    estimates of four seeds (well above 0 on a 1 s horizon, where the particle objective
+    is smooth: 0.55 and 0.80 here) and the evaluation objective's change along them."""
+    mod = _script("compass_gait_model_bias")
+    args = ["--horizon", "1", "--episodes", "8", "--init", "imitate", "--probe-estimators"]
+    threads = torch.get_num_threads()
+    try:
+        learner = mod.main(args + ["--particles", "50", "--eval-particles", "100"])
+    finally:
+        torch.set_num_threads(threads)
+    out = capsys.readouterr().out.splitlines()
+    rows = [ln for ln in out if " 1 s: objective " in ln]
+    names = [r.split(" 1 s")[0].strip() for r in rows]
+    assert names == ["reparameterization", "total_propagation"]
+    for r in rows:
+        cosine = float(r.split("cosine ")[1].split(";")[0])
+        assert cosine > 0.3
+        changes = [float(v) for v in r.split(";")[-1].split()]
+        assert len(changes) == len(_script("gradient_probe").DESCENT_STEPS)
+        assert changes[0] < 0  # a small step along the estimates goes downhill
+    assert learner.horizon == 10

@@ -147,6 +147,34 @@ def test_particles_propagator_runs():
     assert records[0]["objective_after"] <= records[0]["objective_before"]
 
 
+def test_total_propagation_with_adam_learns_and_keeps_its_last_point(monkeypatch):
+    """Particles with fresh random numbers and the total-propagation gradient, Adam, and
+    ``keep="last"``: the loop still learns, and the policy kept is where Adam stopped."""
+    prop = tp.ParticleSampling(
+        50, seed=1, gradient="total_propagation", common_random_numbers=False
+    )
+    learner = make_learner(prop, optimizer="adam", policy_iterations=30, adam_lr=0.1, keep="last")
+    learner.initial_data()
+    learner.fit_model()
+    calls = []
+    step = torch.optim.Adam.step
+
+    def spy(self, closure=None):  # the parameters after Adam's last step
+        out = step(self, closure)
+        calls.append([p.detach().clone() for p in self.param_groups[0]["params"]])
+        return out
+
+    monkeypatch.setattr(torch.optim.Adam, "step", spy)
+    summary = learner.optimize_policy()
+    assert len(calls) == 30
+    for p, last in zip(learner.policy.parameters(), calls[-1], strict=True):
+        torch.testing.assert_close(p.detach(), last, rtol=0, atol=0)
+    # valued by its last evaluations, and better than the start on a fresh estimate
+    assert summary["objective_after"] < summary["objective_before"] - 0.05
+    with pytest.raises(ValueError, match="keep must be"):
+        PILCOConfig(keep="luckiest").validate()
+
+
 # -- checkpoints -----------------------------------------------------------------------------
 _QUICK = dict(policy_iterations=5, policy_max_evals=6)
 _SAME = ("data_seconds", "predicted_cost", "incurred_cost", "objective_after", "episode_seed")

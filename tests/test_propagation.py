@@ -427,3 +427,119 @@ def test_particle_rollout_recomputes_within_its_memory_budget():
         assert not tp.ParticleSampling(50, cache_bytes=0)._recompute(dyn, 20)
     with pytest.raises(ValueError, match="cache_bytes"):
         tp.ParticleSampling(50, cache_bytes=-1)
+
+
+# --------------------------------------------------------------------------------------
+# likelihood-ratio and total-propagation gradients of the particle objective
+# --------------------------------------------------------------------------------------
+def _noisy_loop(T: int = 3):
+    """A GP of noisy toy dynamics (x in R^2, u in R), an RBF policy and a cost: the
+    particles' steps have a spread of about 0.3, so that LR gradients are usable."""
+    g = torch.Generator().manual_seed(5)
+    X = torch.randn(60, 3, generator=g)
+    Y = 0.5 * torch.stack([torch.sin(X[:, 0] + X[:, 2]), torch.cos(X[:, 1]) * X[:, 2]], -1)
+    dyn = tp.GPDynamicsModel(X, Y + 0.3 * torch.randn(Y.shape, generator=g))
+    dyn.fit(max_iter=30)
+    policy = tp.RBFPolicy(2, 1, 5, max_action=1.0, generator=g)
+    x0 = tp.Gaussian(torch.tensor([0.2, -0.1]), 0.05 * torch.eye(2))
+    cost = tp.SaturatingCost(torch.tensor([1.0, 0.0]), torch.eye(2))
+
+    def gradient(prop):
+        policy.zero_grad()
+        states = prop.rollout(dyn, policy, x0, T)
+        J = torch.stack([cost.expected(s).mean for s in states]).mean()
+        J.backward()
+        return J.detach(), torch.cat([p.grad.reshape(-1) for p in policy.parameters()])
+
+    return dyn, policy, x0, cost, gradient
+
+
+def test_likelihood_ratio_and_total_propagation_gradients_are_unbiased():
+    """Over many seeds, the LR and TP estimates average to the pathwise (RP) one: all
+    three estimate the gradient of the expected objective."""
+    *_, gradient = _noisy_loop()
+    est = {}
+    for name in ("reparameterization", "likelihood_ratio", "total_propagation"):
+        G = torch.stack(
+            [
+                gradient(tp.ParticleSampling(100, seed=s, gradient=name, observation_noise=True))[1]
+                for s in range(150)
+            ]
+        )
+        est[name] = (G.mean(0), G.std(0) / G.shape[0] ** 0.5)
+    m0, se0 = est["reparameterization"]
+    assert (m0.abs() > 5 * se0).sum() >= 5  # a test with power: a gradient to agree with
+    for name in ("likelihood_ratio", "total_propagation"):
+        m, se = est[name]
+        z = (m - m0) / torch.sqrt(se**2 + se0**2)
+        assert z.abs().max() < 4.5, (name, z)
+    # TP leans on the lower-variance estimator: no noisier than RP here
+    assert est["total_propagation"][1].square().sum() <= 1.5 * se0.square().sum()
+
+
+def test_total_propagation_reads_each_particles_cost_to_go():
+    """The tape holds dJ/dc_i c_i per step (here c_i / (N (T+1))); the sampling
+    nodes see the sums over later steps."""
+    dyn, policy, x0, cost, _ = _noisy_loop()
+    N, T = 20, 3
+    prop = tp.ParticleSampling(N, seed=1, gradient="total_propagation")
+    states = prop.rollout(dyn, policy, x0, T)
+    assert [s.tape.step for s in states] == list(range(T + 1))
+    assert len({id(s.tape.tape) for s in states}) == 1
+    J = torch.stack([cost.expected(s).mean for s in states]).mean()
+    tape = states[0].tape.tape
+    c = torch.stack([cost(s.samples.detach()) for s in states])  # (T+1) x N
+    for _ in range(2):  # a second backward pass over the same graph overwrites, not adds
+        J.backward(retain_graph=True)
+        for t in range(1, T + 1):  # (x_0 does not depend on the policy: nothing noted)
+            torch.testing.assert_close(tape.to_go(t), c[t:].sum(0) / (N * (T + 1)))
+    assert tape.to_go(T + 1) is None
+    # features of the particles keep the tape, so that costs on them are noted too
+    from torchpilco.features.augmentation import AngleAugmentation
+
+    assert AngleAugmentation(2, [1])(states[2]).tape is states[2].tape
+    assert states[2].marginal([0]).tape is states[2].tape
+
+
+def test_mix_is_an_inverse_variance_average():
+    from torchpilco.propagation.particles import _mix
+
+    g = torch.Generator().manual_seed(0)
+    rp = torch.randn(1000, 3, generator=g)
+    lr = 3.0 * torch.randn(1000, 3, generator=g) + 1.0
+    k = rp.var(0) / (rp.var(0) + lr.var(0))
+    torch.testing.assert_close(_mix(rp, lr), rp + k * (lr - rp))
+    const = torch.ones(1000, 3)  # a zero-variance RP estimate is kept as it is
+    torch.testing.assert_close(_mix(const, lr), const)
+    huge = rp.clone()
+    huge[0] = float("inf")  # an exploded RP estimate gives way to LR
+    torch.testing.assert_close(_mix(huge, lr), lr)
+    bad = lr.clone()
+    bad[0] = float("inf")
+    torch.testing.assert_close(_mix(rp, bad), rp)
+
+
+def test_total_propagation_recomputed_steps_equal_kept_ones():
+    *_, gradient = _noisy_loop(T=4)
+    J0, g0 = gradient(tp.ParticleSampling(30, seed=3, gradient="total_propagation"))
+    J1, g1 = gradient(tp.ParticleSampling(30, seed=3, gradient="total_propagation", cache_bytes=0))
+    torch.testing.assert_close(J0, J1, rtol=1e-12, atol=0)
+    torch.testing.assert_close(g0, g1, rtol=1e-9, atol=1e-12)
+
+
+def test_fresh_random_numbers_and_bad_options():
+    dyn, policy, x0, cost, gradient = _noisy_loop()
+    crn = tp.ParticleSampling(30, seed=3)
+    fresh = tp.ParticleSampling(30, seed=3, common_random_numbers=False)
+    with torch.no_grad():
+        a, b = crn.rollout(dyn, policy, x0, 2), crn.rollout(dyn, policy, x0, 2)
+        c, d = fresh.rollout(dyn, policy, x0, 2), fresh.rollout(dyn, policy, x0, 2)
+    torch.testing.assert_close(a[-1].samples, b[-1].samples, rtol=0, atol=0)
+    torch.testing.assert_close(c[-1].samples, a[-1].samples, rtol=0, atol=0)  # same seed first
+    assert not torch.equal(c[-1].samples, d[-1].samples)
+    assert "total_propagation" in repr(tp.ParticleSampling(5, gradient="total_propagation"))
+    with pytest.raises(ValueError, match="gradient must be one of"):
+        tp.ParticleSampling(5, gradient="pathwise")
+    batch = tp.Gaussian(torch.zeros(2, 2), 0.05 * torch.eye(2).expand(2, 2, 2))
+    with pytest.raises(ValueError, match="one state distribution"):
+        tp.ParticleSampling(5, gradient="likelihood_ratio").rollout(dyn, policy, batch, 1)

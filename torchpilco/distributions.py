@@ -11,6 +11,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import torch
 from torch import Tensor
@@ -195,9 +196,12 @@ class Particles(Gaussian):
 
     Args:
         samples: `N x ... x d` particles (the first dimension indexes particles).
+        tape: set by a propagator whose gradient estimator needs each particle's
+            cost-to-go (``ParticleSampling(gradient="total_propagation")``): costs
+            pass their per-particle values through :meth:`record`.
     """
 
-    def __init__(self, samples: Tensor) -> None:
+    def __init__(self, samples: Tensor, tape: Any = None) -> None:
         if samples.dim() < 2:
             raise ValueError(f"samples must be `N x ... x d`, got shape {tuple(samples.shape)}")
         if samples.shape[0] < 2:
@@ -207,16 +211,29 @@ class Particles(Gaussian):
         cov = torch.einsum("n...i,n...j->...ij", centred, centred) / (samples.shape[0] - 1)
         super().__init__(mean, cov, validate=False)
         self.samples = samples
+        self.tape = tape
 
     @property
     def num_particles(self) -> int:
         return self.samples.shape[0]
 
+    def record(self, values: Tensor) -> Tensor:
+        """Per-particle values `N x ...` that an objective is built from, unchanged.
+
+        Without a tape this is the identity. With one (a rollout under a
+        likelihood-ratio or total-propagation gradient), the backward pass notes
+        each particle's share of the objective, ``dJ/dc_i * c_i``, so that the
+        rollout's earlier steps know each particle's cost-to-go.
+        """
+        if self.tape is None:
+            return values
+        return self.tape.record(values)
+
     def marginal(self, index: Sequence[int] | slice | Tensor) -> Particles:
         if isinstance(index, slice):
-            return Particles(self.samples[..., index])
+            return Particles(self.samples[..., index], self.tape)
         idx = torch.as_tensor(index, dtype=torch.long, device=self.device)
-        return Particles(self.samples[..., idx])
+        return Particles(self.samples[..., idx], self.tape)
 
     def detach(self) -> Particles:
         return Particles(self.samples.detach())

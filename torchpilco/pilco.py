@@ -50,6 +50,7 @@ Errors that are not numerical (a shape mismatch, say) are raised.
 
 from __future__ import annotations
 
+import collections
 import dataclasses
 import logging
 import math
@@ -99,6 +100,11 @@ class PILCOConfig:
         lbfgs_lr: L-BFGS initial step length.
         lbfgs_history: L-BFGS memory.
         adam_lr: Adam's learning rate.
+        keep: the parameters an optimisation run ends with: ``"best"``, those of the
+            lowest objective evaluated (for a deterministic objective), or
+            ``"last"``, where the optimiser stopped (for a noisy one, e.g. particles
+            with fresh random numbers at every evaluation, where the lowest value
+            seen is mostly luck). A run that crashed keeps the best in either case.
         restarts: extra optimisations from perturbed parameters (the best is kept).
         restart_noise: standard deviation of the (absolute) Gaussian perturbation of
             every policy parameter for a restart.
@@ -135,6 +141,7 @@ class PILCOConfig:
     lbfgs_lr: float = 1.0
     lbfgs_history: int = 100
     adam_lr: float = 0.01
+    keep: str = "best"
     restarts: int = 0
     restart_noise: float = 0.1
     crash_retries: int = 2
@@ -149,6 +156,8 @@ class PILCOConfig:
         """Raise a ``ValueError`` naming the first bad field."""
         if self.optimizer not in ("lbfgs", "adam"):
             raise ValueError(f"optimizer must be 'lbfgs' or 'adam', got {self.optimizer!r}")
+        if self.keep not in ("best", "last"):
+            raise ValueError(f"keep must be 'best' or 'last', got {self.keep!r}")
         if self.dt is not None and not (self.dt > 0 and math.isfinite(self.dt)):
             raise ValueError(f"dt must be positive, got {self.dt}")
         if self.initial_rollouts < 1:
@@ -597,6 +606,7 @@ class PILCO:
         }
         budget = self._budget()
         run = {"good": 0, "failed_in_a_row": 0}
+        recent: collections.deque[float] = collections.deque(maxlen=10)
 
         def evaluate() -> Tensor:
             J = self.objective()
@@ -636,6 +646,7 @@ class PILCO:
                 worst = info["worst"]
                 return torch.tensor(worst + 1.0 + abs(worst), dtype=self.dtype)
             value = float(J.detach())
+            recent.append(value)
             run["good"] += 1
             run["failed_in_a_row"] = 0
             info["evals"] += 1
@@ -671,8 +682,11 @@ class PILCO:
                 logger.info("optimisation failed (%s); continuing from the best point", err)
                 # go on from the best point seen (the start if nothing was evaluated)
                 _restore(params, best["params"])
-        _restore(params, best["params"])
-        info["best"] = best["value"]
+        if cfg.keep == "best" or info["crashes"] or not recent:
+            _restore(params, best["params"])
+            info["best"] = best["value"]
+        else:  # where it stopped, valued by its last evaluations (not the luckiest one)
+            info["best"] = sum(recent) / len(recent)
         info["crashed"] = bool(info["crashes"])
         return info
 

@@ -118,7 +118,7 @@ def _factor(W: Tensor) -> Tensor:
 
 
 def _particle_moments(cost: Cost, x: Particles) -> ExpectedCost:
-    c = cost(x.samples)  # N x ...
+    c = x.record(cost(x.samples))  # N x ...
     return ExpectedCost(c.mean(0), c.var(0))
 
 

@@ -26,6 +26,7 @@ __all__ = [
     "PROPAGATORS",
     "ExperimentResult",
     "make_propagator",
+    "optimizer_keep",
     "recording_path",
     "run_from_argv",
     "summarize",
@@ -36,13 +37,18 @@ __all__ = [
 PROPAGATORS = ("moment_matching", "particles", "linearization")
 
 
-def make_propagator(name: str, num_particles: int = 200, seed: int = 0):
+def make_propagator(
+    name: str, num_particles: int = 200, seed: int = 0, gradient: str = "reparameterization"
+):
     """A propagator by name.
 
     Args:
         name: ``"moment_matching"``, ``"particles"`` or ``"linearization"``.
         num_particles: ``N`` for ``"particles"``.
-        seed: seed of the particles' common random numbers.
+        seed: seed of the particles' random numbers.
+        gradient: the particles' gradient estimator (``ParticleSampling(gradient=...)``);
+            any but the pathwise default draws fresh random numbers at every evaluation
+            (it estimates the expected objective's gradient, for Adam).
 
     Returns:
         The :class:`~torchpilco.Propagator`.
@@ -52,10 +58,19 @@ def make_propagator(name: str, num_particles: int = 200, seed: int = 0):
     if name == "moment_matching":
         return MomentMatching()
     if name == "particles":
-        return ParticleSampling(num_particles=num_particles, seed=seed)
+        crn = gradient == "reparameterization"
+        return ParticleSampling(
+            num_particles=num_particles, seed=seed, gradient=gradient, common_random_numbers=crn
+        )
     if name == "linearization":
         return Linearization()
     raise ValueError(f"unknown propagator {name!r}; choose one of {', '.join(PROPAGATORS)}")
+
+
+def optimizer_keep(propagator: str, gradient: str = "reparameterization") -> str:
+    """``PILCOConfig.keep`` for a propagator: ``"best"`` for a deterministic objective,
+    ``"last"`` for particles with fresh random numbers (see :func:`make_propagator`)."""
+    return "last" if propagator == "particles" and gradient != "reparameterization" else "best"
 
 
 def recording_path(out: str, recording: str | None) -> str | None:

@@ -34,7 +34,13 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from torchpilco.experiments import ExperimentResult, make_propagator, recording_path, summarize
+from torchpilco.experiments import (
+    ExperimentResult,
+    make_propagator,
+    optimizer_keep,
+    recording_path,
+    summarize,
+)
 
 __all__ = [
     "CartPoleConfig",
@@ -58,6 +64,8 @@ class CartPoleConfig:
         iterations: learning iterations (4 s trials after the random rollout).
         propagator: ``"moment_matching"``, ``"particles"`` or ``"linearization"``.
         num_particles: particles for ``"particles"``.
+        particle_gradient: the particles' gradient estimator (see
+            :class:`~torchpilco.experiments.compass_gait.CompassGaitConfig`).
         out: output folder (checkpoint, learning curve, summary).
         recording: ``.rrd`` path; ``"auto"``: ``<out>/run.rrd``; ``"none"``: no recording.
         resume: continue from the checkpoint in ``out``.
@@ -72,6 +80,7 @@ class CartPoleConfig:
             (see :class:`~torchpilco.policies.RBFPolicy`).
         cost_width: ``a`` of the saturating cost.
         optimizer: ``"lbfgs"`` or ``"adam"``.
+        adam_lr: Adam's learning rate.
         policy_iterations: L-BFGS iterations (Adam steps) per optimisation.
         policy_max_evals: objective evaluations per optimisation (L-BFGS).
         restarts: optimisation restarts.
@@ -85,6 +94,7 @@ class CartPoleConfig:
     iterations: int = 6
     propagator: str = "moment_matching"
     num_particles: int = 200
+    particle_gradient: str = "reparameterization"
     out: str = "runs/cartpole"
     recording: str = "auto"
     resume: bool = False
@@ -98,6 +108,7 @@ class CartPoleConfig:
     policy_parametrization: str = "targets"
     cost_width: float = 0.25
     optimizer: str = "lbfgs"
+    adam_lr: float = 0.01
     policy_iterations: int = 100
     policy_max_evals: int = 150
     restarts: int = 0
@@ -166,6 +177,8 @@ def make_learner(config: CartPoleConfig):
         initial_rollouts=1,
         initial_rollout_steps=int(round(config.initial_random_seconds / config.dt)),
         optimizer=config.optimizer,
+        adam_lr=config.adam_lr,
+        keep=optimizer_keep(config.propagator, config.particle_gradient),
         policy_iterations=config.policy_iterations,
         policy_max_evals=config.policy_max_evals,
         restarts=config.restarts,
@@ -176,7 +189,9 @@ def make_learner(config: CartPoleConfig):
         env,
         policy,
         cost,
-        make_propagator(config.propagator, config.num_particles, config.seed),
+        make_propagator(
+            config.propagator, config.num_particles, config.seed, config.particle_gradient
+        ),
         horizon=horizon,
         initial_state=x0,
         config=pcfg,

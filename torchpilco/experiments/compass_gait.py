@@ -97,10 +97,17 @@ import torch
 from torch import nn
 
 from torchpilco.distributions import Gaussian, Prediction
-from torchpilco.experiments import ExperimentResult, make_propagator, recording_path, write_json
+from torchpilco.experiments import (
+    ExperimentResult,
+    make_propagator,
+    optimizer_keep,
+    recording_path,
+    write_json,
+)
 from torchpilco.policies import Policy, saturate, saturate_points
 from torchpilco.policies.rbf import draw_states, pseudo_target_weights
 from torchpilco.propagation.moment_matching import se_moments
+from torchpilco.propagation.particles import GRADIENT_ESTIMATORS
 
 __all__ = [
     "CompassGaitConfig",
@@ -144,6 +151,10 @@ class CompassGaitConfig:
         iterations: most learning iterations (trials after the random rollouts).
         propagator: ``"moment_matching"``, ``"linearization"`` or ``"particles"``.
         num_particles: particles for ``"particles"``.
+        particle_gradient: the particles' gradient estimator, ``"reparameterization"``,
+            ``"likelihood_ratio"`` or ``"total_propagation"`` (the latter two with fresh
+            random numbers at every evaluation: use them with ``optimizer="adam"``; the
+            optimisation then keeps its last point, not its luckiest).
         out: output folder (checkpoint, learning curve, figures, summary).
         recording: ``.rrd`` path; ``"auto"``: ``<out>/run.rrd``; ``"none"``: none.
         resume: continue from the checkpoint in ``out``.
@@ -183,7 +194,8 @@ class CompassGaitConfig:
             next to the stance leg earns nothing). Ignored in stance/swing coordinates.
         stance_width: ``a_s`` (rad) of ``"stance_weighted"``.
         optimizer: ``"lbfgs"`` or ``"adam"``.
-        policy_iterations: L-BFGS iterations per optimisation.
+        adam_lr: Adam's learning rate.
+        policy_iterations: L-BFGS iterations (Adam steps) per optimisation.
         policy_max_evals: objective evaluations per optimisation.
         restarts: optimisation restarts per iteration (from the optimised policy with every
             parameter perturbed by ``N(0, restart_noise^2)``; the best is kept).
@@ -218,6 +230,7 @@ class CompassGaitConfig:
     iterations: int = 6
     propagator: str = "moment_matching"
     num_particles: int = 100
+    particle_gradient: str = "reparameterization"
     out: str = "runs/compass_gait"
     recording: str = "auto"
     resume: bool = False
@@ -243,6 +256,7 @@ class CompassGaitConfig:
     velocity_term: str = "soft_or"
     stance_width: float = 0.3
     optimizer: str = "lbfgs"
+    adam_lr: float = 0.01
     policy_iterations: int = 50
     policy_max_evals: int = 60
     restarts: int = 0
@@ -270,6 +284,11 @@ class CompassGaitConfig:
 
         if self.propagator not in PROPAGATORS:
             raise ValueError(f"propagator must be one of {PROPAGATORS}, got {self.propagator!r}")
+        if self.particle_gradient not in GRADIENT_ESTIMATORS:
+            raise ValueError(
+                f"particle_gradient must be one of {GRADIENT_ESTIMATORS}, "
+                f"got {self.particle_gradient!r}"
+            )
         if self.coordinates not in STATE_NAMES:
             raise ValueError(
                 f"coordinates must be one of {tuple(STATE_NAMES)}, got {self.coordinates!r}"
@@ -393,7 +412,9 @@ def parse_seeds(text: str | Sequence[int]) -> list[int]:
 
 
 def _make_propagator(config: CompassGaitConfig):
-    return make_propagator(config.propagator, config.num_particles, config.seed)
+    return make_propagator(
+        config.propagator, config.num_particles, config.seed, config.particle_gradient
+    )
 
 
 # ----------------------------------------------------------------------------------------
@@ -722,6 +743,8 @@ def make_learner(config: CompassGaitConfig):
         initial_rollouts=cfg.initial_random_rollouts,
         initial_rollout_steps=max(1, int(round(cfg.initial_random_seconds / cfg.dt))),
         optimizer=cfg.optimizer,
+        adam_lr=cfg.adam_lr,
+        keep=optimizer_keep(cfg.propagator, cfg.particle_gradient),
         policy_iterations=cfg.policy_iterations,
         policy_max_evals=cfg.policy_max_evals,
         restarts=cfg.restarts,

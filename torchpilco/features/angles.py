@@ -218,7 +218,7 @@ def augment_angles(x: Gaussian, angle_dims: Sequence[int] | Tensor) -> Gaussian:
     _check_gaussian(x)
     index = _check_index(angle_dims, x.dim, "angle_dims")
     if isinstance(x, Particles):
-        return Particles(augment_angles_points(x.samples, index))
+        return Particles(augment_angles_points(x.samples, index), x.tape)
     if not index:
         return x
     M, V, C, _ = _sin_cos_parts(x.mean, x.cov, index)
@@ -305,7 +305,7 @@ class FeatureMap(nn.Module, ABC):
 
     def forward(self, x: Tensor | Gaussian) -> Tensor | Gaussian:
         if isinstance(x, Particles):
-            return Particles(self.points(x.samples))
+            return Particles(self.points(x.samples), x.tape)
         if isinstance(x, Gaussian):
             mean, cov, _ = self.moments(x.mean, x.cov)
             return Gaussian(mean, cov, validate=False)

@@ -174,7 +174,7 @@ class FeatureAugmentation(nn.Module):
             Gaussian over `D + K` dims, Particles of ``z``, or `... x (D + K)` points.
         """
         if isinstance(x, Particles):
-            return Particles(self.points(x.samples))
+            return Particles(self.points(x.samples), x.tape)
         if isinstance(x, Gaussian):
             self._check_dim(x.dim)
             mean_f, cov_f, J = self.feature_map.moments(x.mean, x.cov)

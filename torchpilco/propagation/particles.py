@@ -1,4 +1,25 @@
-"""Propagation by particles: reparameterised samples through the GP (math.md Sec. 7)."""
+"""Propagation by particles: samples through the GP (math.md Sec. 7), with a choice of
+gradient estimators.
+
+Three estimators of the rollout objective's gradient (Parmas et al., "PIPPS: Flexible
+Model-Based Policy Search Robust to the Curse of Chaos", ICML 2018):
+
+* ``"reparameterization"`` (RP, the default): the pathwise derivative through
+  ``x_{t+1} = mu(x_t) + sigma(x_t) eps``. Exact for the sampled objective, but over
+  long horizons of a chaotic system its variance explodes (the objective's gradient
+  grows like the trajectory's sensitivity to its start).
+* ``"likelihood_ratio"`` (LR): at every step, the score ``d log p(x_{t+1} | mu,
+  sigma)`` times the particle's cost-to-go (less a leave-one-out baseline); it does
+  not differentiate through the dynamics, so chaos does not reach it.
+* ``"total_propagation"`` (TP): going back step by step, the RP and LR estimates of
+  each step's ``d J / d (mu, sigma)`` are averaged with inverse-variance weights
+  estimated over the particles (per coordinate), and the mix is propagated on.
+
+LR and TP need each particle's cost-to-go: a rollout under them returns
+:class:`~torchpilco.Particles` with a tape, and the costs' ``expected`` notes their
+per-particle values on it (:meth:`~torchpilco.Particles.record`); the objective must
+be built from those values (it is for every cost of :mod:`torchpilco.costs`).
+"""
 
 from __future__ import annotations
 
@@ -7,6 +28,7 @@ from typing import TYPE_CHECKING
 
 import torch
 from torch import Tensor
+from torch.autograd.function import once_differentiable
 from torch.utils.checkpoint import checkpoint
 
 from torchpilco.distributions import Gaussian, Particles, Prediction
@@ -15,11 +37,115 @@ from torchpilco.propagation.base import Augmentation, PolicyLike, Propagator
 if TYPE_CHECKING:
     from torchpilco.models.gp_dynamics import GPDynamicsModel
 
-__all__ = ["ParticleSampling"]
+__all__ = ["GRADIENT_ESTIMATORS", "ParticleSampling", "ReturnTape"]
+
+GRADIENT_ESTIMATORS = ("reparameterization", "likelihood_ratio", "total_propagation")
+
+
+class ReturnTape:
+    """Each particle's share of a rollout's objective, by step, noted in the backward pass.
+
+    A rollout under a likelihood-ratio or total-propagation gradient gives each of its
+    :class:`~torchpilco.Particles` a view of one tape (:meth:`at`); a cost's
+    per-particle values pass through :meth:`record`, whose backward notes
+    ``dJ/dc_i * c_i`` (`N`). Autograd runs a step's sampling node only after every
+    node that uses its particles, so by then the tape holds all the later steps'
+    shares: the particles' costs-to-go (:meth:`to_go`).
+    """
+
+    def __init__(self) -> None:
+        self.shares: dict[int, tuple[int, Tensor]] = {}
+        self._keys = 0
+
+    def at(self, step: int) -> _TapeStep:
+        return _TapeStep(self, step)
+
+    def record(self, values: Tensor, step: int) -> Tensor:
+        self._keys += 1
+        return _Record.apply(values, self, step, self._keys)
+
+    def to_go(self, step: int) -> Tensor | None:
+        """`N` ``sum_{s >= step}`` of the shares noted so far, or None if there are none."""
+        parts = [v for s, v in self.shares.values() if s >= step]
+        if not parts:
+            return None
+        return torch.stack(parts).sum(0)
+
+
+class _TapeStep:
+    """The view of a :class:`ReturnTape` that one step's Particles carry."""
+
+    def __init__(self, tape: ReturnTape, step: int) -> None:
+        self.tape, self.step = tape, step
+
+    def record(self, values: Tensor) -> Tensor:
+        return self.tape.record(values, self.step)
+
+
+class _Record(torch.autograd.Function):
+    """Identity on per-particle values `N x ...`; its backward notes ``g * values`` (`N`)."""
+
+    @staticmethod
+    def forward(ctx, values, tape, step, key):  # type: ignore[override]
+        ctx.save_for_backward(values)
+        ctx.tape, ctx.step, ctx.key = tape, step, key
+        return values.view_as(values)
+
+    @staticmethod
+    @once_differentiable
+    def backward(ctx, g):  # type: ignore[override]
+        (values,) = ctx.saved_tensors
+        share = (g * values).reshape(values.shape[0], -1).sum(-1)
+        ctx.tape.shares[ctx.key] = (ctx.step, share)  # keyed: a second backward overwrites
+        return g, None, None, None
+
+
+def _mix(rp: Tensor, lr: Tensor) -> Tensor:
+    """Per coordinate, ``(1 - k) rp + k lr`` with ``k = var[rp] / (var[rp] + var[lr])``
+    over the particles (dimension 0): an inverse-variance weighted average."""
+    inf = torch.full_like(rp[0], float("inf"))
+    v_rp, v_lr = rp.var(0), lr.var(0)  # a non-finite particle: an infinite variance
+    v_rp = torch.where(torch.isnan(v_rp), inf, v_rp)
+    v_lr = torch.where(torch.isnan(v_lr), inf, v_lr)
+    ratio = v_lr / v_rp  # inf when RP is exact (zero variance), 0 when it explodes
+    k = 1.0 / (1.0 + ratio)
+    k = torch.where(torch.isnan(k), torch.zeros_like(k), k)
+    mixed = rp + k * (lr - rp)
+    return torch.where(k == 0, rp, torch.where(k == 1, lr, mixed))
+
+
+class _Sample(torch.autograd.Function):
+    """``x = mu + sigma * eps`` (`N x E`) whose backward pass returns the LR or the
+    total-propagation mix of RP and LR gradients with respect to ``mu`` and ``sigma``."""
+
+    @staticmethod
+    def forward(ctx, mu, sigma, eps, tape, step, estimator):  # type: ignore[override]
+        ctx.save_for_backward(sigma, eps)
+        ctx.tape, ctx.step, ctx.estimator = tape, step, estimator
+        return mu + sigma * eps
+
+    @staticmethod
+    @once_differentiable
+    def backward(ctx, gx):  # type: ignore[override]
+        sigma, eps = ctx.saved_tensors
+        # 1. the pathwise (RP) gradients, from what came back through the later steps
+        rp_mu, rp_sigma = gx, gx * eps
+        # 2. the LR gradients: (cost-to-go - leave-one-out baseline) times the score
+        G = ctx.tape.to_go(ctx.step)
+        if G is None:  # no cost depends on this step
+            return rp_mu, rp_sigma, None, None, None, None
+        N = G.shape[0]
+        A = (G - (G.sum() - G) / (N - 1)).unsqueeze(-1)  # N x 1
+        lr_mu = A * eps / sigma
+        lr_sigma = A * (eps * eps - 1.0) / sigma
+        if ctx.estimator == "likelihood_ratio":
+            return lr_mu, lr_sigma, None, None, None, None
+        # 3. total propagation: inverse-variance weights over the particles
+        return _mix(rp_mu, lr_mu), _mix(rp_sigma, lr_sigma), None, None, None, None
 
 
 class ParticleSampling(Propagator):
-    """Monte Carlo propagation with reparameterised, reproducible samples.
+    """Monte Carlo propagation with reproducible samples and a choice of gradients.
 
     Each particle ``x~_k`` gets a sample ``Delta_k = m_f(x~_k) + sqrt(var_f(x~_k)) eps_k``
     of the GP's latent predictive distribution (independently per particle). With
@@ -36,10 +162,23 @@ class ParticleSampling(Propagator):
     of a particle rollout's time, a gradient then takes about twice as long.
     Values and gradients are the same either way.
 
+    The gradient is the pathwise (reparameterised) one by default; ``gradient=
+    "likelihood_ratio"`` or ``"total_propagation"`` choose the estimators of the
+    module's docstring, which stay useful over horizons where the pathwise gradient
+    explodes. They estimate the gradient of the *expected* objective, not of the one
+    sampled with these random numbers: use them with a stochastic optimiser (Adam)
+    and, usually, ``common_random_numbers=False``.
+
     Args:
         num_particles: ``N``.
         seed: seed of the random numbers.
         observation_noise: add ``sigma_a^2`` noise to each particle's step.
+        gradient: ``"reparameterization"``, ``"likelihood_ratio"`` or
+            ``"total_propagation"``.
+        common_random_numbers: re-seed the generator at every :meth:`predict`,
+            :meth:`step` and :meth:`rollout` (the same random numbers for every
+            evaluation, a deterministic objective); False draws fresh numbers each
+            time from one generator seeded once.
         cache_bytes: the most memory a rollout's kept intermediates may take
             (estimated as ``8 x 3 E N n`` bytes per step); beyond it every step is
             recomputed. 0 always recomputes. The default, 1 GiB, keeps them for
@@ -53,10 +192,17 @@ class ParticleSampling(Propagator):
         seed: int = 0,
         observation_noise: bool = False,
         cache_bytes: int = 2**30,
+        gradient: str = "reparameterization",
+        common_random_numbers: bool = True,
     ):
         super().__init__(observation_noise)
         if num_particles < 2:
             raise ValueError(f"num_particles must be at least 2, got {num_particles}")
+        if gradient not in GRADIENT_ESTIMATORS:
+            raise ValueError(f"gradient must be one of {GRADIENT_ESTIMATORS}, got {gradient!r}")
+        self.gradient = gradient
+        self.common_random_numbers = bool(common_random_numbers)
+        self._persistent: torch.Generator | None = None
         self.num_particles = num_particles
         self.seed = seed
         if cache_bytes < 0:
@@ -71,6 +217,11 @@ class ParticleSampling(Propagator):
         return steps * per_step > self.cache_bytes
 
     def _generator(self, device: torch.device) -> torch.Generator:
+        if not self.common_random_numbers:
+            if self._persistent is None or self._persistent.device != torch.device(device):
+                self._persistent = torch.Generator(device=device)
+                self._persistent.manual_seed(self.seed)
+            return self._persistent
         g = torch.Generator(device=device)
         g.manual_seed(self.seed)
         return g
@@ -83,12 +234,18 @@ class ParticleSampling(Propagator):
         return torch.randn(shape, dtype=xs.dtype, device=xs.device, generator=g)
 
     @staticmethod
-    def _sample_delta(model: GPDynamicsModel, xs: Tensor, eps: Tensor, noise: bool) -> Tensor:
-        """`N x E` samples of ``Delta`` at `N x D~` inputs, from `N x E` draws ``eps``."""
+    def _delta_moments(model: GPDynamicsModel, xs: Tensor, noise: bool) -> tuple[Tensor, Tensor]:
+        """`N x E` mean and standard deviation of ``Delta`` at `N x D~` inputs."""
         mean, var = model.posterior(xs)
         if noise:
             var = var + model.noise_var
-        return mean + var.clamp_min(1e-300).sqrt() * eps
+        return mean, var.clamp_min(1e-300).sqrt()
+
+    @staticmethod
+    def _sample_delta(model: GPDynamicsModel, xs: Tensor, eps: Tensor, noise: bool) -> Tensor:
+        """`N x E` samples of ``Delta`` at `N x D~` inputs, from `N x E` draws ``eps``."""
+        mean, std = ParticleSampling._delta_moments(model, xs, noise)
+        return mean + std * eps
 
     def predict(self, model: GPDynamicsModel, x: Gaussian) -> Prediction:
         self._check_input(model, x)
@@ -125,19 +282,31 @@ class ParticleSampling(Propagator):
         # 1. particles of the state, and the step's random numbers
         xs = x.samples if isinstance(x, Particles) else x.sample(self.num_particles, generator=g)
         eps = self._eps(model, xs, g)
+        # the tape that LR and TP gradients read the particles' costs-to-go from
+        tape: _TapeStep | None = None
+        if self.gradient != "reparameterization" and torch.is_grad_enabled():
+            if xs.dim() != 2:
+                raise ValueError(
+                    f"gradient={self.gradient!r} takes one state distribution (particles "
+                    f"`N x D`), got particles of shape {tuple(xs.shape)}"
+                )
+            prev = x.tape if isinstance(x, Particles) else None
+            tape = prev.tape.at(prev.step + 1) if prev is not None else ReturnTape().at(1)
 
         def advance(xs: Tensor, eps: Tensor) -> Tensor:
             # 2. z = [x; phi(x)] and the policy on each particle
             zs = augment.points(xs) if augment is not None else xs
             u = policy(zs if policy_dims is None else zs[..., list(policy_dims)])
             # 3. a sample of the GP's predictive distribution for each
-            return xs + self._sample_delta(
-                model, torch.cat([zs, u], -1), eps, noise=self.observation_noise
-            )
+            zu = torch.cat([zs, u], -1)
+            if tape is None:
+                return xs + self._sample_delta(model, zu, eps, noise=self.observation_noise)
+            mean, std = self._delta_moments(model, zu, noise=self.observation_noise)
+            return _Sample.apply(xs + mean, std, eps, tape.tape, tape.step, self.gradient)
 
         if recompute:
-            return Particles(checkpoint(advance, xs, eps, use_reentrant=False))
-        return Particles(advance(xs, eps))
+            return Particles(checkpoint(advance, xs, eps, use_reentrant=False), tape)
+        return Particles(advance(xs, eps), tape)
 
     def rollout(
         self,
@@ -157,6 +326,8 @@ class ParticleSampling(Propagator):
             if isinstance(x0, Particles)
             else Particles(x0.sample(self.num_particles, generator=g))
         )
+        if self.gradient != "reparameterization" and torch.is_grad_enabled() and start.tape is None:
+            start = Particles(start.samples, ReturnTape().at(0))
         states: list[Gaussian] = [start]
         recompute = self._recompute(model, horizon)
         for _ in range(horizon):
@@ -164,7 +335,10 @@ class ParticleSampling(Propagator):
         return states
 
     def __repr__(self) -> str:
-        return f"ParticleSampling(num_particles={self.num_particles}, seed={self.seed})"
+        extra = "" if self.gradient == "reparameterization" else f", gradient={self.gradient!r}"
+        if not self.common_random_numbers:
+            extra += ", common_random_numbers=False"
+        return f"ParticleSampling(num_particles={self.num_particles}, seed={self.seed}{extra})"
 
 
 def _moments(xs: Tensor, ys: Tensor) -> Prediction:
