@@ -22,13 +22,33 @@ cart-pole swing-up after a few iterations of its particle loop::
 from __future__ import annotations
 
 import argparse
-from collections.abc import Sequence
+import contextlib
+from collections.abc import Callable, Iterator, Sequence
 
 import torch
 from torch.nn.utils import parameters_to_vector, vector_to_parameters
 
 #: steps along the negative gradient, in the policy's parameter space
 PROBE_STEPS = (1e-8, 1e-7, 1e-6, 1e-5, 1e-4, 1e-3, 1e-2)
+
+
+@contextlib.contextmanager
+def _probe_point(learner) -> Iterator[tuple[list[torch.Tensor], torch.Tensor, Callable]]:
+    """``(params, theta, set_theta)`` at the learner's policy; afterwards its policy,
+    propagator and horizon are as they were."""
+    params = [p for p in learner.policy.parameters() if p.requires_grad]
+    theta = parameters_to_vector(params).detach().clone()
+
+    def set_theta(th: torch.Tensor) -> None:
+        with torch.no_grad():
+            vector_to_parameters(th, params)
+
+    own_propagator, own_horizon = learner.propagator, learner.horizon
+    try:
+        yield params, theta, set_theta
+    finally:
+        set_theta(theta)
+        learner.propagator, learner.horizon = own_propagator, own_horizon
 
 
 def probe_gradient(
@@ -50,14 +70,6 @@ def probe_gradient(
     """
     from torchpilco import MomentMatching, ParticleSampling
 
-    params = [p for p in learner.policy.parameters() if p.requires_grad]
-    theta = parameters_to_vector(params).detach().clone()
-
-    def set_theta(th: torch.Tensor) -> None:
-        with torch.no_grad():
-            vector_to_parameters(th, params)
-
-    own_propagator, own_horizon = learner.propagator, learner.horizon
     propagators = {
         f"particles ({num_particles})": ParticleSampling(num_particles, seed=seed),
         "moment matching": MomentMatching(),
@@ -67,7 +79,7 @@ def probe_gradient(
         "objective change along -gradient / its first-order prediction, for steps "
         + ", ".join(f"{t:g}" for t in PROBE_STEPS)
     )
-    try:
+    with _probe_point(learner) as (params, theta, set_theta):
         for name, prop in propagators.items():
             learner.propagator = prop
             for H in seconds:
@@ -92,9 +104,6 @@ def probe_gradient(
                     + " ".join(f"{r:+.2f}" for r in ratios),
                     flush=True,
                 )
-    finally:
-        set_theta(theta)
-        learner.propagator, learner.horizon = own_propagator, own_horizon
     return rows
 
 
@@ -141,14 +150,6 @@ def probe_estimators(
 
     if len(seeds) < 2:
         raise ValueError("probe_estimators needs at least two seeds")
-    params = [p for p in learner.policy.parameters() if p.requires_grad]
-    theta = parameters_to_vector(params).detach().clone()
-
-    def set_theta(th: torch.Tensor) -> None:
-        with torch.no_grad():
-            vector_to_parameters(th, params)
-
-    own_propagator, own_horizon = learner.propagator, learner.horizon
     evaluator = ParticleSampling(eval_particles, seed=10**6)
     rows = []
     print(
@@ -156,7 +157,7 @@ def probe_estimators(
         f"between seeds; change of the {eval_particles}-particle objective along -g/|g| for "
         "steps " + ", ".join(f"{t:g}" for t in DESCENT_STEPS)
     )
-    try:
+    with _probe_point(learner) as (params, theta, set_theta):
         for H in seconds:
             learner.horizon = int(round(H / dt))
             set_theta(theta)
@@ -195,9 +196,6 @@ def probe_estimators(
                     f"cosine {cosine:+.2f}; " + " ".join(f"{d:+.4f}" for d in descent),
                     flush=True,
                 )
-    finally:
-        set_theta(theta)
-        learner.propagator, learner.horizon = own_propagator, own_horizon
     return rows
 
 
