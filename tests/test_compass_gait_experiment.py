@@ -258,6 +258,19 @@ def test_particle_gradient_setting_reaches_the_learner():
     assert default.propagator.common_random_numbers and default.config.keep == "best"
 
 
+def test_toe_off_impulse_speeds_up_the_hand_made_walk():
+    """``toe_off_impulse`` reaches the walker: with a 3 N s push-off at every heel strike
+    the hand-made walker covers more ground in the 10 s test (3.21 against 4.61 m here)."""
+    walked = {}
+    for P in (0.0, 3.0):
+        cfg = CompassGaitConfig(coordinates="stance_swing", toe_off_impulse=P)
+        assert cg.make_env(cfg).unwrapped.params.toe_off_impulse == P
+        test = cg.evaluate_policy(None, cfg, swing_torque=cg.reference_controller)
+        walked[P] = float(np.mean(test["distance"]))
+        assert test["successes"] >= 8
+    assert walked[3.0] > walked[0.0] + 1.0
+
+
 def test_guard_feature_marks_the_heel_strikes():
     # z = [x; g] with g the guard one period ahead: its sign tells the transitions of the
     # reference walk that contain a heel strike from the rest, the guard now does not

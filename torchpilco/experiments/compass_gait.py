@@ -202,6 +202,10 @@ class CompassGaitConfig:
         restart_noise: see ``restarts``.
         fit_max_iter: GP fitting iterations.
         max_leg_angle: fall threshold of a leg's angle from the vertical (rad).
+        toe_off_impulse: the trailing leg's push-off at every heel strike (N s, along the
+            leg; ``walkers.compass_gait.CompassGaitParams.toe_off_impulse``): 0, the
+            default, is the hip-actuated walker; Byl and Tedrake's walker, the paper's
+            reference for the dynamics, also pushes off.
         guard_feature: stance/swing coordinates only: the GP also sees the heel-strike
             guard at the end of the control period, ``g = 2 gamma - th_st - th_sw -
             dt (dth_st + dth_sw)``, a linear feature of the state (exact moments; the
@@ -263,6 +267,7 @@ class CompassGaitConfig:
     restart_noise: float = 0.3
     fit_max_iter: int = 60
     max_leg_angle: float = math.pi / 2
+    toe_off_impulse: float = 0.0
     guard_feature: bool = False
     torque_follows_swing: bool = True
     test_starts: int = 10
@@ -614,7 +619,9 @@ def make_env(config: CompassGaitConfig, **kwargs: Any):
     """
     from walkers.compass_gait import CompassGaitEnv, CompassGaitParams
 
-    params = CompassGaitParams(max_leg_angle=float(config.max_leg_angle))
+    params = CompassGaitParams(
+        max_leg_angle=float(config.max_leg_angle), toe_off_impulse=float(config.toe_off_impulse)
+    )
     wrap = config.coordinates == "left_right" and config.torque_follows_swing
     env = CompassGaitEnv(
         params,
