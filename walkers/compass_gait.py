@@ -48,7 +48,6 @@ __all__ = [
     "heel_strike_guard",
     "hip_kinematics",
     "impact_map",
-    "toe_off_impact_map",
     "kinetic_energy",
     "left_right_to_stance_swing",
     "mass_matrix",
@@ -61,6 +60,7 @@ __all__ = [
     "swing_dynamics",
     "swing_foot_clearance",
     "swing_foot_position",
+    "toe_off_impact_map",
     "walker_geometry",
 ]
 
@@ -115,15 +115,15 @@ class CompassGaitParams:
     toe_off_impulse: float = 0.0
 
     def __post_init__(self) -> None:
-        if not (math.isfinite(self.toe_off_impulse) and self.toe_off_impulse >= 0):
-            raise ValueError(
-                "CompassGaitParams.toe_off_impulse must be finite and non-negative, "
-                f"got {self.toe_off_impulse!r}"
-            )
-        for name in ("gamma", "l", "a", "b", "m", "m_h", "g", "max_torque", "alpha_min"):
+        numbers = ("gamma", "l", "a", "b", "m", "m_h", "g", "max_torque", "alpha_min")
+        for name in (*numbers, "toe_off_impulse"):
             value = getattr(self, name)
             if not isinstance(value, (int, float)) or not math.isfinite(value):
                 raise ValueError(f"CompassGaitParams.{name} must be a finite number, got {value!r}")
+        if self.toe_off_impulse < 0:
+            raise ValueError(
+                f"CompassGaitParams.toe_off_impulse must be non-negative, got {self.toe_off_impulse}"
+            )
         for name in ("l", "a", "b", "m", "m_h", "g", "max_torque"):
             if getattr(self, name) <= 0:
                 raise ValueError(
