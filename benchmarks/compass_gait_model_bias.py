@@ -192,16 +192,15 @@ def main(argv=None):
             f"measured {start['test_cost']:.3f}; {start['successes']}/{cfg.test_starts} successes, "
             f"steps {start['steps']:.1f} (mean)"
         )
+    seconds = [h for h in (1.0, 2.0, 3.0, 5.0) if h <= args.horizon + 1e-9]  # of the probes
     if args.probe_gradient:
         from gradient_probe import probe_gradient
 
-        seconds = [h for h in (1.0, 2.0, 3.0, 5.0) if h <= args.horizon + 1e-9]
         probe_gradient(learner, cfg.dt, seconds, cfg.num_particles, cfg.seed)
         return learner
     if args.probe_estimators:
         from gradient_probe import probe_estimators
 
-        seconds = [h for h in (1.0, 2.0, 3.0, 5.0) if h <= args.horizon + 1e-9]
         seeds = [cfg.seed + k for k in range(4)]
         probe_estimators(learner, cfg.dt, seconds, cfg.num_particles, seeds, args.eval_particles)
         return learner
