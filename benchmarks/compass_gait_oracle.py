@@ -56,6 +56,9 @@ class TrueCompassGait:
     ``posterior(xu)`` returns ``(x_{t+1} - x_t, 0)`` for `N x 5` rows ``[x; u]`` of the
     stance/swing state and the hip torque held over ``dt``.
 
+    Only the plain heel strike is ported: :meth:`step` refuses a walker with a push-off
+    (``params.toe_off_impulse > 0``); :meth:`falls` (geometry only) works for any.
+
     Args:
         params: the walker.
         dt: control period (s).
@@ -139,6 +142,11 @@ class TrueCompassGait:
         A state that has fallen (the env's test at the end of a period) goes to
         :attr:`lying` instead, and stays there.
         """
+        if self.p.toe_off_impulse > 0:
+            raise NotImplementedError(
+                "TrueCompassGait ports the plain heel strike only: the walker's "
+                f"toe_off_impulse = {self.p.toe_off_impulse} is not modelled here"
+            )
         h = self.dt / self.substeps
         u = u.clamp(-self.p.max_torque, self.p.max_torque)
         dead = self._fallen(y)

@@ -167,3 +167,16 @@ def test_model_bias_script_probes_the_gradient_estimators(capsys):
         assert len(changes) == len(_script("gradient_probe").DESCENT_STEPS)
         assert changes[0] < 0  # a small step along the estimates goes downhill
     assert learner.horizon == 10
+
+
+def test_true_dynamics_port_refuses_a_push_off():
+    """The torch port has the plain heel strike only: with a push-off it refuses to step
+    (instead of simulating another walker), while its fall test still works."""
+    from walkers.compass_gait import CompassGaitParams
+
+    mod = _script("compass_gait_oracle")
+    true = mod.TrueCompassGait(CompassGaitParams(toe_off_impulse=1.0), 0.1)
+    y = torch.tensor([[-0.3, 0.2, 1.5, -0.8]], dtype=torch.float64)
+    with pytest.raises(NotImplementedError, match="toe_off_impulse"):
+        true.step(y, torch.zeros(1, dtype=torch.float64))
+    assert callable(true.falls("stance_swing")[0])
