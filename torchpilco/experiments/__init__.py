@@ -67,10 +67,10 @@ def make_propagator(
     raise ValueError(f"unknown propagator {name!r}; choose one of {', '.join(PROPAGATORS)}")
 
 
-def optimizer_keep(propagator: str, gradient: str = "reparameterization") -> str:
+def optimizer_keep(propagator) -> str:
     """``PILCOConfig.keep`` for a propagator: ``"best"`` for a deterministic objective,
-    ``"last"`` for particles with fresh random numbers (see :func:`make_propagator`)."""
-    return "last" if propagator == "particles" and gradient != "reparameterization" else "best"
+    ``"last"`` for particles with fresh random numbers at every evaluation."""
+    return "best" if getattr(propagator, "common_random_numbers", True) else "last"
 
 
 def recording_path(out: str, recording: str | None) -> str | None:

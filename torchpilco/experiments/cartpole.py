@@ -171,6 +171,9 @@ def make_learner(config: CartPoleConfig):
         angle_dims=[3],
     )
     augment = AngleAugmentation(4, [3])  # z = [x, dx, dtheta, theta, sin, cos]
+    prop = make_propagator(
+        config.propagator, config.num_particles, config.seed, config.particle_gradient
+    )
     pcfg = PILCOConfig(
         seed=config.seed,
         dt=config.dt,
@@ -178,7 +181,7 @@ def make_learner(config: CartPoleConfig):
         initial_rollout_steps=int(round(config.initial_random_seconds / config.dt)),
         optimizer=config.optimizer,
         adam_lr=config.adam_lr,
-        keep=optimizer_keep(config.propagator, config.particle_gradient),
+        keep=optimizer_keep(prop),
         policy_iterations=config.policy_iterations,
         policy_max_evals=config.policy_max_evals,
         restarts=config.restarts,
@@ -189,9 +192,7 @@ def make_learner(config: CartPoleConfig):
         env,
         policy,
         cost,
-        make_propagator(
-            config.propagator, config.num_particles, config.seed, config.particle_gradient
-        ),
+        prop,
         horizon=horizon,
         initial_state=x0,
         config=pcfg,

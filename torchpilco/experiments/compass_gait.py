@@ -744,6 +744,7 @@ def make_learner(config: CompassGaitConfig):
     x0 = Gaussian(
         torch.tensor(cfg.initial_mean, dtype=dtype), cfg.initial_var * torch.eye(4, dtype=dtype)
     )
+    prop = _make_propagator(cfg)
     pcfg = PILCOConfig(
         seed=cfg.seed,
         dt=cfg.dt,
@@ -751,7 +752,7 @@ def make_learner(config: CompassGaitConfig):
         initial_rollout_steps=max(1, int(round(cfg.initial_random_seconds / cfg.dt))),
         optimizer=cfg.optimizer,
         adam_lr=cfg.adam_lr,
-        keep=optimizer_keep(cfg.propagator, cfg.particle_gradient),
+        keep=optimizer_keep(prop),
         policy_iterations=cfg.policy_iterations,
         policy_max_evals=cfg.policy_max_evals,
         restarts=cfg.restarts,
@@ -767,7 +768,7 @@ def make_learner(config: CompassGaitConfig):
         env,
         make_policy(cfg),
         make_cost(cfg, env.params.l).to(dtype),
-        _make_propagator(cfg),
+        prop,
         horizon=cfg.horizon,
         initial_state=x0,
         config=pcfg,

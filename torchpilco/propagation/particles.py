@@ -216,6 +216,10 @@ class ParticleSampling(Propagator):
         per_step = 8 * 3 * model.output_dim * self.num_particles * model.num_data
         return steps * per_step > self.cache_bytes
 
+    def _tracks_returns(self) -> bool:
+        """Whether steps carry a :class:`ReturnTape` (LR or TP gradients, under autograd)."""
+        return self.gradient != "reparameterization" and torch.is_grad_enabled()
+
     def _generator(self, device: torch.device) -> torch.Generator:
         if not self.common_random_numbers:
             if self._persistent is None or self._persistent.device != torch.device(device):
@@ -284,7 +288,7 @@ class ParticleSampling(Propagator):
         eps = self._eps(model, xs, g)
         # the tape that LR and TP gradients read the particles' costs-to-go from
         tape: _TapeStep | None = None
-        if self.gradient != "reparameterization" and torch.is_grad_enabled():
+        if self._tracks_returns():
             if xs.dim() != 2:
                 raise ValueError(
                     f"gradient={self.gradient!r} takes one state distribution (particles "
@@ -326,7 +330,7 @@ class ParticleSampling(Propagator):
             if isinstance(x0, Particles)
             else Particles(x0.sample(self.num_particles, generator=g))
         )
-        if self.gradient != "reparameterization" and torch.is_grad_enabled() and start.tape is None:
+        if self._tracks_returns() and start.tape is None:
             start = Particles(start.samples, ReturnTape().at(0))
         states: list[Gaussian] = [start]
         recompute = self._recompute(model, horizon)
