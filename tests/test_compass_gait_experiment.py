@@ -236,6 +236,8 @@ def test_parse_seeds_and_bad_config():
         ("success_min", 11),
         ("backend", "slurm"),
         ("particle_gradient", "pathwise"),
+        ("initial_horizon_seconds", -1.0),
+        ("horizon_increment_seconds", 0.04),
     ):
         with pytest.raises(ValueError, match=field):
             CompassGaitConfig(**{field: value}).validate()
@@ -256,6 +258,19 @@ def test_particle_gradient_setting_reaches_the_learner():
     default = cg.make_learner(CompassGaitConfig(propagator="particles"))
     assert default.propagator.gradient == "reparameterization"
     assert default.propagator.common_random_numbers and default.config.keep == "best"
+
+
+def test_growing_horizon_setting_reaches_the_learner():
+    """``initial_horizon_seconds`` and ``horizon_increment_seconds`` become the learner's
+    first horizon and step in control periods; ``horizon_seconds`` stays the most."""
+    cfg = CompassGaitConfig(
+        horizon_seconds=5.0, initial_horizon_seconds=2.0, horizon_increment_seconds=1.0
+    )
+    learner = cg.make_learner(cfg)
+    assert (learner.horizon, learner.max_horizon) == (20, 50)
+    assert learner.config.horizon_increment == 10
+    fixed = cg.make_learner(CompassGaitConfig(horizon_seconds=5.0))
+    assert fixed.horizon == fixed.max_horizon == 50 and fixed.config.horizon_increment == 0
 
 
 def test_toe_off_impulse_speeds_up_the_hand_made_walk():

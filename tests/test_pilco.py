@@ -54,9 +54,21 @@ class Integrator(gym.Env):
         return self._obs(), 0.0, False, False, {"state": self.state.copy()}
 
 
-def make_learner(propagator=None, seed=0, **cfg) -> PILCO:
+class Fence(Integrator):
+    """The integrator, terminated once the state passes ``limit``."""
+
+    def __init__(self, limit: float):
+        super().__init__()
+        self.limit = limit
+
+    def step(self, action):
+        obs, reward, _, truncated, info = super().step(action)
+        return obs, reward, bool(self.state[0] > self.limit), truncated, info
+
+
+def make_learner(propagator=None, seed=0, env=None, **cfg) -> PILCO:
     """A tiny task: drive the integrator from 0 to 1 within 8 steps."""
-    env = Integrator()
+    env = env or Integrator()
     torch.manual_seed(seed)
     policy = LinearPolicy(1, 1, max_action=1.0)
     with torch.no_grad():
@@ -241,9 +253,47 @@ def test_resume_without_checkpoint_starts_afresh(tmp_path):
 def test_resume_rejects_another_task(tmp_path):
     make_learner().learn(0, checkpoint_dir=tmp_path)
     other = make_learner()
-    other.horizon = 5
+    other.max_horizon = 5
     with pytest.raises(ValueError, match="horizon"):
         other.resume(tmp_path)
+
+
+# -- a horizon that grows ----------------------------------------------------------------
+def test_horizon_grows_after_every_trial_that_lasts_it_up_to_the_most(tmp_path):
+    learner = make_learner(initial_horizon=3, horizon_increment=2, **_QUICK)
+    assert learner.horizon == 3 and learner.max_horizon == 8
+    learner.learn(2, checkpoint_dir=tmp_path)
+    assert learner.episodes[0].num_steps == 3  # the random rollout: the first horizon
+    assert [r["horizon"] for r in learner.records] == [3, 5]
+    # predictions and trials have the horizon of their iteration
+    for r, steps in zip(learner.records, (3, 5), strict=True):
+        assert np.asarray(r["pred_state_mean"]).shape == (steps + 1, 1)
+        assert np.asarray(r["actual_states"]).shape == (steps + 1, 1)
+    assert learner.horizon == 7
+    # a resumed run goes on with the grown horizon, and the growth stops at the most
+    resumed = make_learner(initial_horizon=3, horizon_increment=2, **_QUICK)
+    resumed.learn(4, checkpoint_dir=tmp_path, resume=True)
+    assert [r["horizon"] for r in resumed.records] == [3, 5, 7, 8]
+    assert resumed.horizon == 8
+
+
+def test_horizon_does_not_grow_after_a_trial_that_ends_early():
+    # the policy drives the state towards 1; the fence ends every trial at 0.3
+    learner = make_learner(env=Fence(0.3), initial_horizon=4, horizon_increment=2, **_QUICK)
+    learner.learn(2)
+    ended_early = [r["horizon"] for r in learner.records if len(r["actual_states"]) <= r["horizon"]]
+    assert ended_early, "the fence should end a trial early"
+    assert learner.horizon == 4 + 2 * (len(learner.records) - len(ended_early))
+
+
+def test_fixed_horizon_by_default_and_bad_curricula_rejected():
+    learner = make_learner(**_QUICK)
+    learner.learn(1)
+    assert learner.horizon == learner.max_horizon == 8 and learner.records[0]["horizon"] == 8
+    with pytest.raises(ValueError, match="horizon_increment"):
+        make_learner(horizon_increment=-1)
+    with pytest.raises(ValueError, match="initial_horizon"):
+        make_learner(initial_horizon=0)
 
 
 # -- crashes ---------------------------------------------------------------------------------

@@ -105,6 +105,13 @@ class PILCOConfig:
             ``"last"``, where the optimiser stopped (for a noisy one, e.g. particles
             with fresh random numbers at every evaluation, where the lowest value
             seen is mostly luck). A run that crashed keeps the best in either case.
+        initial_horizon: steps of the first iterations' horizon (predictions and
+            trials), for a horizon that grows (default: the learner's ``horizon``
+            from the start).
+        horizon_increment: steps added to the horizon after every trial that lasts the
+            whole current horizon (no fall, no other termination), up to the
+            learner's ``horizon`` (0: a fixed horizon). A curriculum: a policy that
+            already survives ``T`` steps is asked to go on for longer.
         restarts: extra optimisations from perturbed parameters (the best is kept).
         restart_noise: standard deviation of the (absolute) Gaussian perturbation of
             every policy parameter for a restart.
@@ -142,6 +149,8 @@ class PILCOConfig:
     lbfgs_history: int = 100
     adam_lr: float = 0.01
     keep: str = "best"
+    initial_horizon: int | None = None
+    horizon_increment: int = 0
     restarts: int = 0
     restart_noise: float = 0.1
     crash_retries: int = 2
@@ -165,6 +174,12 @@ class PILCOConfig:
         if self.initial_rollout_steps is not None and self.initial_rollout_steps < 1:
             raise ValueError(
                 f"initial_rollout_steps must be positive, got {self.initial_rollout_steps}"
+            )
+        if self.initial_horizon is not None and self.initial_horizon < 1:
+            raise ValueError(f"initial_horizon must be positive, got {self.initial_horizon}")
+        if self.horizon_increment < 0:
+            raise ValueError(
+                f"horizon_increment must be non-negative, got {self.horizon_increment}"
             )
         if self.policy_iterations < 1:
             raise ValueError(f"policy_iterations must be positive, got {self.policy_iterations}")
@@ -260,7 +275,9 @@ class PILCO:
         cost: the immediate cost of a state `D` (:class:`~torchpilco.costs.Cost`).
         propagator: a :class:`~torchpilco.Propagator` (moment matching, particles,
             linearisation).
-        horizon: ``T``, steps per trial and of the predictions.
+        horizon: ``T``, steps per trial and of the predictions (with
+            ``config.initial_horizon``, the most it grows to; :attr:`horizon` is the
+            current one).
         initial_state: ``p(x_0)``, a Gaussian over the state (mean `D`), or a batch of
             ``K`` Gaussians (mean `K x D`) standing for their equal-weight mixture:
             each component is propagated (vectorised, for the Gaussian propagators)
@@ -343,7 +360,8 @@ class PILCO:
         self.policy = policy.to(self.dtype)
         self.cost = cost.to(self.dtype)
         self.propagator = propagator
-        self.horizon = horizon
+        self.max_horizon = horizon
+        self.horizon = min(self.config.initial_horizon or horizon, horizon)
         self.initial_state = (
             Particles(initial_state.samples.to(self.dtype))
             if isinstance(initial_state, Particles)
@@ -789,6 +807,7 @@ class PILCO:
         incurred = ep.costs
         record = {
             "iteration": k,
+            "horizon": self.horizon,
             "data_seconds": data_before,
             "data_seconds_after": self.data_seconds,
             "num_data": n_data,
@@ -817,6 +836,9 @@ class PILCO:
         }
         self.records.append(record)
         self.iteration = k
+        # 5. a curriculum: a trial that lasted the whole horizon earns a longer one
+        if self.config.horizon_increment and ep.num_steps == self.horizon:
+            self.horizon = min(self.horizon + self.config.horizon_increment, self.max_horizon)
         logger.info(
             "iteration %d: %.1f s of data, predicted cost %.4f, incurred %.4f%s (%.1f s)",
             k,
@@ -971,6 +993,7 @@ class PILCO:
             "config": self.config.to_dict(),
             "iteration": self.iteration,
             "horizon": self.horizon,
+            "max_horizon": self.max_horizon,
             "dt": self.dt,
             "state_dim": self.state_dim,
             "action_dim": self.action_dim,
@@ -1012,14 +1035,16 @@ class PILCO:
         """Restore a :meth:`state_dict` into this learner (same env, policy, cost, ...)."""
         if state.get("format_version") != _FORMAT_VERSION:
             raise ValueError(f"unknown checkpoint format {state.get('format_version')!r}")
+        # a checkpoint from before the horizon could grow holds only ``horizon``
         for key, mine in (
-            ("horizon", self.horizon),
+            ("max_horizon" if "max_horizon" in state else "horizon", self.max_horizon),
             ("state_dim", self.state_dim),
             ("action_dim", self.action_dim),
         ):
             if state[key] != mine:
                 raise ValueError(f"checkpoint has {key} = {state[key]} but this learner has {mine}")
         self.iteration = int(state["iteration"])
+        self.horizon = int(state["horizon"])
         self.episodes = [Episode(**e) for e in state["episodes"]]
         self.records = list(state["records"])
         self.policy.load_state_dict(state["policy"])

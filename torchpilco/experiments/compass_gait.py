@@ -164,7 +164,13 @@ class CompassGaitConfig:
         cost: ``"height_velocity"`` (the paper's walking cost) or ``"height"`` (Fig. 4's
             ablation: the hip height alone).
         dt: control period (s).
-        horizon_seconds: length of a trial and of the predictions (s).
+        horizon_seconds: length of a trial and of the predictions (s); with
+            ``horizon_increment_seconds``, the most the horizon grows to.
+        initial_horizon_seconds: the first iterations' horizon (s) for a horizon that
+            grows (0: ``horizon_seconds`` from the start).
+        horizon_increment_seconds: added to the horizon after every trial that lasts
+            the whole current horizon without a fall (s; 0: a fixed horizon). See
+            ``PILCOConfig.horizon_increment``.
         initial_random_rollouts: random-torque episodes before the first iteration.
         initial_random_seconds: their length (s; shorter if the walker falls).
         initial_mean: ``mu_0`` in the env's coordinates (left leg in stance, where both
@@ -244,6 +250,8 @@ class CompassGaitConfig:
     cost: str = "height_velocity"
     dt: float = 0.1
     horizon_seconds: float = 2.0
+    initial_horizon_seconds: float = 0.0
+    horizon_increment_seconds: float = 0.0
     initial_random_rollouts: int = 2
     initial_random_seconds: float = 1.0
     initial_mean: tuple[float, ...] = INITIAL_MEAN
@@ -343,6 +351,18 @@ class CompassGaitConfig:
         for name in ("iterations", "initial_random_rollouts", "num_basis", "test_starts"):
             if not getattr(self, name) >= 1:
                 raise ValueError(f"{name} must be at least 1, got {getattr(self, name)!r}")
+        for name in ("initial_horizon_seconds", "horizon_increment_seconds"):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
+                raise ValueError(f"{name} must be a non-negative number, got {value!r}")
+        if (
+            self.horizon_increment_seconds > 0
+            and round(self.horizon_increment_seconds / self.dt) < 1
+        ):
+            raise ValueError(
+                f"horizon_increment_seconds={self.horizon_increment_seconds} is less than "
+                f"half a control period (dt={self.dt})"
+            )
         if self.velocity_weight < 0:
             raise ValueError(f"velocity_weight must be non-negative, got {self.velocity_weight}")
         if not 1 <= self.success_min <= self.test_starts:
@@ -363,6 +383,7 @@ class CompassGaitConfig:
             self,
             iterations=min(self.iterations, 2),
             horizon_seconds=min(self.horizon_seconds, 0.3),
+            initial_horizon_seconds=min(self.initial_horizon_seconds, 0.2),
             initial_random_rollouts=1,
             initial_random_seconds=min(self.initial_random_seconds, 0.3),
             num_basis=min(self.num_basis, 10),
@@ -753,6 +774,12 @@ def make_learner(config: CompassGaitConfig):
         optimizer=cfg.optimizer,
         adam_lr=cfg.adam_lr,
         keep=optimizer_keep(prop),
+        initial_horizon=(
+            max(1, int(round(cfg.initial_horizon_seconds / cfg.dt)))
+            if cfg.initial_horizon_seconds > 0
+            else None
+        ),
+        horizon_increment=int(round(cfg.horizon_increment_seconds / cfg.dt)),
         policy_iterations=cfg.policy_iterations,
         policy_max_evals=cfg.policy_max_evals,
         restarts=cfg.restarts,
