@@ -244,8 +244,7 @@ def main(argv=None):
             f"the same policy on the GP with 500 fresh particles: "
             f"{particle_objective(learner, fresh, 500, args.seed + 1):.3f} per step"
         )
-        if args.coordinates == "stance_swing" and env.unwrapped.params.toe_off_impulse == 0:
-            # the port's state and its plain heel strike (no push-off)
+        if args.coordinates == "stance_swing":  # the port's state
             line += (
                 f"; on the true walker (500 particles): "
                 f"{particle_objective(learner, true, 500, args.seed + 1):.3f}"

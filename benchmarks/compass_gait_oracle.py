@@ -56,8 +56,9 @@ class TrueCompassGait:
     ``posterior(xu)`` returns ``(x_{t+1} - x_t, 0)`` for `N x 5` rows ``[x; u]`` of the
     stance/swing state and the hip torque held over ``dt``.
 
-    Only the plain heel strike is ported: :meth:`step` refuses a walker with a push-off
-    (``params.toe_off_impulse > 0``); :meth:`falls` (geometry only) works for any.
+    The heel strike is the env's: the plain collision, or with ``params.toe_off_impulse
+    > 0`` the collision and the trailing leg's push-off in one floating-base impact
+    (``walkers.compass_gait.toe_off_impact_map``), both differentiable.
 
     Args:
         params: the walker.
@@ -108,6 +109,34 @@ class TrueCompassGait:
             [th_sw, th_st, (qp11 * h2 - qp21 * h1) / det, (qp22 * h1 - qp12 * h2) / det], -1
         )
 
+    def _toe_off_impact(self, y: Tensor) -> Tensor:
+        """``toe_off_impact_map`` in torch: ``[M, -J_l^T; J_l, 0] [dq+; Lambda] = [M dq- +
+        J_t^T e_t P; 0]`` in floating-base coordinates ``[x_f, y_f, th_st, th_sw]``."""
+        p = self.p
+        th_st, th_sw, d_st, d_sw = y.unbind(-1)
+        batch = y.shape[:-1]
+        eye = torch.eye(2, dtype=y.dtype).expand(*batch, 2, 2)
+
+        def jac(k_st: float, k_sw: float) -> Tensor:  # `... x 2 x 4`
+            col_st = torch.stack([torch.cos(th_st), -torch.sin(th_st)], -1)
+            col_sw = torch.stack([torch.cos(th_sw), -torch.sin(th_sw)], -1)
+            return torch.cat([eye, (k_st * col_st)[..., None], (k_sw * col_sw)[..., None]], -1)
+
+        J_lead = jac(p.l, -p.l)
+        M = torch.zeros(*batch, 4, 4, dtype=y.dtype)
+        for m, J in ((p.m, jac(p.a, 0.0)), (p.m_h, jac(p.l, 0.0)), (p.m, jac(p.l, -p.b))):
+            M = M + m * J.transpose(-1, -2) @ J
+        zero = torch.zeros_like(th_st)
+        dq = torch.stack([zero, zero, d_st, d_sw], -1)
+        push = p.toe_off_impulse * torch.stack([torch.sin(th_st), torch.cos(th_st), zero, zero], -1)
+        top = torch.cat([M, -J_lead.transpose(-1, -2)], -1)
+        bottom = torch.cat([J_lead, torch.zeros(*batch, 2, 2, dtype=y.dtype)], -1)
+        rhs = torch.cat(
+            [(M @ dq[..., None])[..., 0] + push, torch.zeros(*batch, 2, dtype=y.dtype)], -1
+        )
+        sol = torch.linalg.solve(torch.cat([top, bottom], -2), rhs)
+        return torch.stack([th_sw, th_st, sol[..., 3], sol[..., 2]], -1)
+
     def _fallen(self, y: Tensor) -> Tensor:
         p = self.p
         return (p.l * torch.cos(y[..., 0] - p.gamma) < p.min_hip_height) | (
@@ -142,11 +171,7 @@ class TrueCompassGait:
         A state that has fallen (the env's test at the end of a period) goes to
         :attr:`lying` instead, and stays there.
         """
-        if self.p.toe_off_impulse > 0:
-            raise NotImplementedError(
-                "TrueCompassGait ports the plain heel strike only: the walker's "
-                f"toe_off_impulse = {self.p.toe_off_impulse} is not modelled here"
-            )
+        impact = self._toe_off_impact if self.p.toe_off_impulse > 0 else self._impact
         h = self.dt / self.substeps
         u = u.clamp(-self.p.max_torque, self.p.max_torque)
         dead = self._fallen(y)
@@ -159,7 +184,7 @@ class TrueCompassGait:
                 # the impact at the guard crossing (linear in the substep), then the rest
                 tau = (g0 / (g0 - g1).where(strike, torch.ones_like(g0))).clamp(0, 1)
                 tau = tau.unsqueeze(-1)
-                ys = self._impact(self._rk4(y, u, h * tau))
+                ys = impact(self._rk4(y, u, h * tau))
                 ys = self._rk4(ys, u, h * (1 - tau))
                 yn = torch.where(strike.unsqueeze(-1), ys, yn)
             y = yn

@@ -29,10 +29,14 @@ def oracle():
     return _script("compass_gait_oracle")
 
 
-def test_true_model_matches_the_env_one_step(oracle):
+@pytest.mark.parametrize("toe_off_impulse", [0.0, 3.0])
+def test_true_model_matches_the_env_one_step(oracle, toe_off_impulse):
     """One control period of the port from the env's own states, along a reference walk:
-    smooth periods to integration accuracy, periods with a heel strike to 1e-3."""
-    cfg = cg.CompassGaitConfig(coordinates="stance_swing", progress=False)
+    smooth periods to integration accuracy, periods with a heel strike to 1e-3; with and
+    without the push-off."""
+    cfg = cg.CompassGaitConfig(
+        coordinates="stance_swing", progress=False, toe_off_impulse=toe_off_impulse
+    )
     env = cg.make_env(cfg)
     model = oracle.TrueCompassGait(env.unwrapped.params, cfg.dt)
     obs, _ = env.reset(seed=cfg.test_seed)
@@ -169,14 +173,22 @@ def test_model_bias_script_probes_the_gradient_estimators(capsys):
     assert learner.horizon == 10
 
 
-def test_true_dynamics_port_refuses_a_push_off():
-    """The torch port has the plain heel strike only: with a push-off it refuses to step
-    (instead of simulating another walker), while its fall test still works."""
-    from walkers.compass_gait import CompassGaitParams
+def test_true_dynamics_port_has_the_push_off_impact(oracle):
+    """The port's floating-base push-off impact equals the env's ``toe_off_impact_map`` to
+    rounding, is the plain impact at ``P = 0``, and is differentiable."""
+    from walkers.compass_gait import CompassGaitParams, impact_map, toe_off_impact_map
 
-    mod = _script("compass_gait_oracle")
-    true = mod.TrueCompassGait(CompassGaitParams(toe_off_impulse=1.0), 0.1)
-    y = torch.tensor([[-0.3, 0.2, 1.5, -0.8]], dtype=torch.float64)
-    with pytest.raises(NotImplementedError, match="toe_off_impulse"):
-        true.step(y, torch.zeros(1, dtype=torch.float64))
-    assert callable(true.falls("stance_swing")[0])
+    rng = np.random.default_rng(0)
+    y = np.column_stack(
+        [rng.uniform(0.1, 0.3, 8), rng.uniform(-0.3, -0.1, 8), rng.normal(0, 1, (8, 2))]
+    )
+    for P in (0.0, 3.0):
+        params = CompassGaitParams(toe_off_impulse=P)
+        true = oracle.TrueCompassGait(params, 0.1)
+        got = true._toe_off_impact(torch.tensor(y)).numpy()
+        np.testing.assert_allclose(got, toe_off_impact_map(y, params), atol=1e-12)
+        if P == 0.0:
+            np.testing.assert_allclose(got, impact_map(y, params), atol=1e-12)
+    yt = torch.tensor(y[:2], requires_grad=True)
+    true._toe_off_impact(yt).sum().backward()
+    assert yt.grad is not None and torch.isfinite(yt.grad).all()
