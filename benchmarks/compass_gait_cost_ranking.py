@@ -6,10 +6,11 @@ the true walker from 5 test starts, the cost per time step over horizons of 2, 3
 of three behaviours:
 
 * ``reference``: the hand-made :func:`~torchpilco.experiments.compass_gait.reference_controller`
-  (17 steps, 3.1-3.5 m in 10 s; ``dt = 0.1`` s);
+  (17 steps, 3.1-3.5 m in 10 s; ``dt = 0.1`` s) on the run's walker (with its
+  ``toe_off_impulse`` and ``max_leg_angle``);
 * ``learned``: the final policy of a finished run (``--run DIR``, e.g. a shuffle of short
   steps that falls after about 4 s), with that run's settings (``--run-set KEY=VALUE``);
-* ``zero``: zero torque (one vault over the stance foot, then a fall);
+* ``zero``: zero torque on the same walker (one vault over the stance foot, then a fall);
 
 for the cost variants of :func:`~torchpilco.experiments.compass_gait.make_cost`
 (``velocity_term`` soft_or or stance_weighted in left/right coordinates, and the
@@ -46,8 +47,6 @@ def main(argv=None) -> None:
     torch.set_default_dtype(torch.float64)
     torch.set_num_threads(1)
 
-    ref_cfg = cg.CompassGaitConfig(progress=False)
-    env = cg.make_env(ref_cfg)
     overrides = dict(kv.partition("=")[::2] for kv in args.run_set)
     run_cfg = dataclasses.replace(
         build_config(cg.CompassGaitConfig, overrides),
@@ -55,6 +54,14 @@ def main(argv=None) -> None:
         progress=False,
         recording="none",
     ).effective()
+    # the reference and zero torque walk the run's walker (its push-off and fall
+    # threshold) at the reference controller's own control period
+    ref_cfg = cg.CompassGaitConfig(
+        progress=False,
+        toe_off_impulse=run_cfg.toe_off_impulse,
+        max_leg_angle=run_cfg.max_leg_angle,
+    )
+    env = cg.make_env(ref_cfg)
     learner = cg.make_learner(run_cfg)
     learner.resume(args.run)
     seeds = [ref_cfg.test_seed + i for i in range(args.starts)]
