@@ -260,9 +260,10 @@ def test_particle_gradient_setting_reaches_the_learner():
     assert default.propagator.common_random_numbers and default.config.keep == "best"
 
 
-def test_growing_horizon_setting_reaches_the_learner():
+def test_growing_horizon_and_exploration_settings_reach_the_learner():
     """``initial_horizon_seconds`` and ``horizon_increment_seconds`` become the learner's
-    first horizon and step in control periods; ``horizon_seconds`` stays the most."""
+    first horizon and step in control periods; ``horizon_seconds`` stays the most;
+    ``exploration`` is the objective's ``b``."""
     cfg = CompassGaitConfig(
         horizon_seconds=5.0, initial_horizon_seconds=2.0, horizon_increment_seconds=1.0
     )
@@ -271,6 +272,8 @@ def test_growing_horizon_setting_reaches_the_learner():
     assert learner.config.horizon_increment == 10
     fixed = cg.make_learner(CompassGaitConfig(horizon_seconds=5.0))
     assert fixed.horizon == fixed.max_horizon == 50 and fixed.config.horizon_increment == 0
+    assert fixed.config.exploration == 0.0
+    assert cg.make_learner(CompassGaitConfig(exploration=-0.2)).config.exploration == -0.2
 
 
 def test_toe_off_impulse_speeds_up_the_hand_made_walk():

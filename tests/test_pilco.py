@@ -258,6 +258,37 @@ def test_resume_rejects_another_task(tmp_path):
         other.resume(tmp_path)
 
 
+# -- exploration --------------------------------------------------------------------------
+def test_exploration_adds_b_times_the_cost_std_to_the_objective():
+    learner = make_learner(exploration=-0.5, **_QUICK)
+    learner.initial_data()
+    learner.fit_model()
+    with torch.no_grad():
+        _, mean, var = learner.predict()
+    assert float(var.max()) > 1e-6  # the bonus has something to act on
+    J = learner.objective()
+    assert J.item() == pytest.approx((mean - 0.5 * var.sqrt()).mean().item(), rel=1e-12)
+    J.backward()
+    assert all(torch.isfinite(p.grad).all() for p in learner.policy.parameters())
+    plain = make_learner(**_QUICK)
+    plain.episodes, plain.model = learner.episodes, learner.model
+    with torch.no_grad():
+        assert plain.objective().item() == pytest.approx(mean.mean().item(), rel=1e-12)
+    # the loop runs with it, and the learning curve's prediction stays E[c]
+    record = learner.step()
+    assert record["predicted_cost"] == pytest.approx(
+        float(np.mean(record["pred_cost_mean"])), rel=1e-12
+    )
+
+
+def test_exploration_needs_a_pathwise_gradient_and_a_finite_b():
+    with pytest.raises(ValueError, match="exploration"):
+        make_learner(tp.ParticleSampling(10, gradient="total_propagation"), exploration=-0.2)
+    with pytest.raises(ValueError, match="exploration"):
+        make_learner(exploration=float("nan"))
+    make_learner(tp.ParticleSampling(10), exploration=-0.2)  # pathwise: fine
+
+
 # -- a horizon that grows ----------------------------------------------------------------
 def test_horizon_grows_after_every_trial_that_lasts_it_up_to_the_most(tmp_path):
     learner = make_learner(initial_horizon=3, horizon_increment=2, **_QUICK)

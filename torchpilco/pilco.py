@@ -105,6 +105,12 @@ class PILCOConfig:
             ``"last"``, where the optimiser stopped (for a noisy one, e.g. particles
             with fresh random numbers at every evaluation, where the lowest value
             seen is mostly luck). A run that crashed keeps the best in either case.
+        exploration: ``b`` of the objective ``sum_t (E[c(x_t)] + b std[c(x_t)]) / (T+1)``
+            (MATLAB PILCO's ``cost.expl``): 0, the expected cost alone; ``b < 0`` a bonus
+            for uncertainty about the cost (exploration: a state the model knows little
+            about is tried rather than avoided), ``b > 0`` a penalty (risk aversion).
+            The learning curve's predicted cost stays ``E[c]``. Needs the pathwise
+            gradient with particles (the score-function estimators are for the mean).
         initial_horizon: steps of the first iterations' horizon (predictions and
             trials), for a horizon that grows (default: the learner's ``horizon``
             from the start).
@@ -149,6 +155,7 @@ class PILCOConfig:
     lbfgs_history: int = 100
     adam_lr: float = 0.01
     keep: str = "best"
+    exploration: float = 0.0
     initial_horizon: int | None = None
     horizon_increment: int = 0
     restarts: int = 0
@@ -175,6 +182,8 @@ class PILCOConfig:
             raise ValueError(
                 f"initial_rollout_steps must be positive, got {self.initial_rollout_steps}"
             )
+        if not math.isfinite(self.exploration):
+            raise ValueError(f"exploration must be finite, got {self.exploration}")
         if self.initial_horizon is not None and self.initial_horizon < 1:
             raise ValueError(f"initial_horizon must be positive, got {self.initial_horizon}")
         if self.horizon_increment < 0:
@@ -356,6 +365,15 @@ class PILCO:
             )
         if augment is not None and not isinstance(augment, Augmentation):
             raise TypeError("augment must implement __call__(Gaussian) and points(Tensor)")
+        if (
+            self.config.exploration
+            and isinstance(propagator, ParticleSampling)
+            and propagator.gradient != "reparameterization"
+        ):
+            raise ValueError(
+                "exploration != 0 needs the pathwise (reparameterization) gradient with "
+                f"particles; this propagator's is {propagator.gradient!r}"
+            )
         self.dtype = torch.float64
         self.policy = policy.to(self.dtype)
         self.cost = cost.to(self.dtype)
@@ -545,8 +563,15 @@ class PILCO:
         return states, mean, var
 
     def objective(self) -> Tensor:
-        """``J(theta) / (T+1)``: the predicted expected cost per time step (a scalar)."""
-        return self.predict()[1].mean()
+        """``J(theta) / (T+1)``: the predicted expected cost per time step (a scalar),
+        with ``config.exploration`` times the cost's standard deviation added per step."""
+        _, mean, var = self.predict()
+        b = self.config.exploration
+        if not b:
+            return mean.mean()
+        # below 1e-16 (a near-certain cost, e.g. at x_0) the bonus is flat: sqrt's
+        # slope at 0 would be infinite
+        return (mean + b * var.clamp_min(1e-16).sqrt()).mean()
 
     # -- optimisation -------------------------------------------------------------------
     def _make_optimizer(

@@ -203,6 +203,9 @@ class CompassGaitConfig:
         adam_lr: Adam's learning rate.
         policy_iterations: L-BFGS iterations (Adam steps) per optimisation.
         policy_max_evals: objective evaluations per optimisation.
+        exploration: ``b`` of the objective ``E[c] + b std[c]`` per step
+            (``PILCOConfig.exploration``; ``b < 0`` rewards uncertainty, 0 the paper's
+            expected cost).
         restarts: optimisation restarts per iteration (from the optimised policy with every
             parameter perturbed by ``N(0, restart_noise^2)``; the best is kept).
         restart_noise: see ``restarts``.
@@ -271,6 +274,7 @@ class CompassGaitConfig:
     adam_lr: float = 0.01
     policy_iterations: int = 50
     policy_max_evals: int = 60
+    exploration: float = 0.0
     restarts: int = 0
     restart_noise: float = 0.3
     fit_max_iter: int = 60
@@ -774,6 +778,7 @@ def make_learner(config: CompassGaitConfig):
         optimizer=cfg.optimizer,
         adam_lr=cfg.adam_lr,
         keep=optimizer_keep(prop),
+        exploration=cfg.exploration,
         initial_horizon=(
             max(1, int(round(cfg.initial_horizon_seconds / cfg.dt)))
             if cfg.initial_horizon_seconds > 0
