@@ -3,7 +3,7 @@
 PILCO minimises the expected cost over its horizon, so it can only learn to walk if a walk
 costs less over that horizon than the alternatives it finds. This script measures, on
 the true walker from 5 test starts, the cost per time step over horizons of 2, 3 and 5 s
-of three behaviours:
+(``--horizons``) of three behaviours:
 
 * ``reference``: the hand-made :func:`~torchpilco.experiments.compass_gait.reference_controller`
   (17 steps, 3.1-3.5 m in 10 s; ``dt = 0.1`` s) on the run's walker (with its
@@ -15,7 +15,8 @@ of three behaviours:
 for the cost variants of :func:`~torchpilco.experiments.compass_gait.make_cost`
 (``velocity_term`` soft_or or stance_weighted in left/right coordinates, and the
 stance/swing cost on the stance/swing states of the same walks) over a grid of
-``velocity_weight``, ``target_speed`` and ``velocity_width``. A fallen walker pays 1 per
+``velocity_weight``, ``target_speed`` and ``velocity_width`` (and ``velocity_window``,
+``--windows``). A fallen walker pays 1 per
 missing step, as in the learning curve.
 
 Usage::
@@ -43,6 +44,10 @@ def main(argv=None) -> None:
     p.add_argument("--run", required=True, help="output directory of a finished run")
     p.add_argument("--run-set", action="append", default=[], metavar="KEY=VALUE")
     p.add_argument("--starts", type=int, default=5)
+    p.add_argument("--horizons", default="2,3,5", help="seconds, comma-separated (at most 10)")
+    p.add_argument(
+        "--windows", default="0.6", help="velocity_window a_v values (rad), comma-separated"
+    )
     args = p.parse_args(argv)
     torch.set_default_dtype(torch.float64)
     torch.set_num_threads(1)
@@ -76,17 +81,24 @@ def main(argv=None) -> None:
             f"{[round(w['distance'], 2) for w in ws]} m, walked {[round(w['time'], 1) for w in ws]} s"
         )
     print()
-    horizons = (2.0, 3.0, 5.0)
+    horizons = tuple(float(h) for h in args.horizons.split(","))
+    if not all(0 < h <= 10.0 for h in horizons):
+        raise SystemExit(f"--horizons must lie in (0, 10] s (the walks are 10 s), got {horizons}")
+    windows = tuple(float(a) for a in args.windows.split(","))
     print(
-        f"{'cost':>15} {'w_v':>4} {'v*':>4} {'b':>4} | "
+        f"{'cost':>15} {'a_v':>4} {'w_v':>4} {'v*':>4} {'b':>4} | "
         + " | ".join(f"H={h:g} s: ref / learned / zero" for h in horizons)
     )
     variants = [("left_right", "soft_or"), ("left_right", "stance_weighted"), ("stance_swing", "")]
-    for (coords, term), w, v, b in itertools.product(
-        variants, (1.0, 3.0), (0.3, 0.6, 1.0), (0.3, 0.6)
+    for (coords, term), a, w, v, b in itertools.product(
+        variants, windows, (1.0, 3.0), (0.3, 0.6, 1.0), (0.3, 0.6)
     ):
         kw: dict[str, Any] = dict(
-            coordinates=coords, velocity_weight=w, target_speed=v, velocity_width=b
+            coordinates=coords,
+            velocity_window=a,
+            velocity_weight=w,
+            target_speed=v,
+            velocity_width=b,
         )
         if term:
             kw["velocity_term"] = term
@@ -101,7 +113,7 @@ def main(argv=None) -> None:
                 vals.append(np.mean([cg.trajectory_cost(cost, np.asarray(x[key]), T) for x in ws]))
             cells.append(" / ".join(f"{x:.3f}" for x in vals))
         print(
-            f"{term or coords:>15} {w:>4g} {v:>4g} {b:>4g} | "
+            f"{term or coords:>15} {a:>4g} {w:>4g} {v:>4g} {b:>4g} | "
             + " | ".join(f"{c:>27}" for c in cells)
         )
 
