@@ -312,9 +312,9 @@ def test_horizon_does_not_grow_after_a_trial_that_ends_early():
     # the policy drives the state towards 1; the fence ends every trial at 0.3
     learner = make_learner(env=Fence(0.3), initial_horizon=4, horizon_increment=2, **_QUICK)
     learner.learn(2)
-    ended_early = [r["horizon"] for r in learner.records if len(r["actual_states"]) <= r["horizon"]]
-    assert ended_early, "the fence should end a trial early"
-    assert learner.horizon == 4 + 2 * (len(learner.records) - len(ended_early))
+    steps = [len(r["actual_states"]) - 1 for r in learner.records]
+    assert all(n < 4 for n in steps), steps  # every learned trial crossed the fence
+    assert [r["horizon"] for r in learner.records] == [4, 4] and learner.horizon == 4
 
 
 def test_fixed_horizon_by_default_and_bad_curricula_rejected():
