@@ -359,10 +359,7 @@ class CompassGaitConfig:
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
                 raise ValueError(f"{name} must be a non-negative number, got {value!r}")
-        if (
-            self.horizon_increment_seconds > 0
-            and round(self.horizon_increment_seconds / self.dt) < 1
-        ):
+        if self.horizon_increment_seconds > 0 and self.steps(self.horizon_increment_seconds) < 1:
             raise ValueError(
                 f"horizon_increment_seconds={self.horizon_increment_seconds} is less than "
                 f"half a control period (dt={self.dt})"
@@ -402,10 +399,14 @@ class CompassGaitConfig:
             strip_frames=min(self.strip_frames, 2),
         )
 
+    def steps(self, seconds: float) -> int:
+        """``seconds`` in control periods (rounded)."""
+        return int(round(seconds / self.dt))
+
     @property
     def horizon(self) -> int:
         """``T``, steps per trial and prediction."""
-        return max(1, int(round(self.horizon_seconds / self.dt)))
+        return max(1, self.steps(self.horizon_seconds))
 
 
 def parse_seeds(text: str | Sequence[int]) -> list[int]:
@@ -774,17 +775,17 @@ def make_learner(config: CompassGaitConfig):
         seed=cfg.seed,
         dt=cfg.dt,
         initial_rollouts=cfg.initial_random_rollouts,
-        initial_rollout_steps=max(1, int(round(cfg.initial_random_seconds / cfg.dt))),
+        initial_rollout_steps=max(1, cfg.steps(cfg.initial_random_seconds)),
         optimizer=cfg.optimizer,
         adam_lr=cfg.adam_lr,
         keep=optimizer_keep(prop),
         exploration=cfg.exploration,
         initial_horizon=(
-            max(1, int(round(cfg.initial_horizon_seconds / cfg.dt)))
+            max(1, cfg.steps(cfg.initial_horizon_seconds))
             if cfg.initial_horizon_seconds > 0
             else None
         ),
-        horizon_increment=int(round(cfg.horizon_increment_seconds / cfg.dt)),
+        horizon_increment=cfg.steps(cfg.horizon_increment_seconds),
         policy_iterations=cfg.policy_iterations,
         policy_max_evals=cfg.policy_max_evals,
         restarts=cfg.restarts,
