@@ -443,8 +443,7 @@ def cmaes_loop(
         if seconds != saved["horizons"]:
             raise ValueError(f"the checkpoint's horizons are {saved['horizons']}, not {seconds}")
         k, first, rows = saved["stage"], saved["iteration"] + 1, saved["rows"]
-        learner.horizon = stages[k].horizon  # as when the checkpoint was written
-        learner.resume(out)
+        learner.resume(out)  # restores the stage's horizon too
         if learner.iteration != saved["iteration"]:  # stopped between the two files
             raise ValueError(
                 f"the learner's checkpoint in {out} is at iteration {learner.iteration} but "
