@@ -501,6 +501,69 @@ def test_augmented_dataset_and_feature_selection():
         assert math.isfinite(learner.objective().item())
 
 
+class IntegratorWithSpeed(Integrator):
+    """The integrator observed with its mean speed over the last period: ``[x; v]``."""
+
+    def __init__(self):
+        super().__init__(noise=0.0)
+        self.observation_space = spaces.Box(-100.0, 100.0, shape=(2,), dtype=np.float64)
+        self.speed = 0.0
+
+    def _obs(self):
+        return np.array([self.state[0], self.speed])
+
+    def reset(self, *, seed=None, options=None):
+        self.speed = 0.0
+        return super().reset(seed=seed, options=options)
+
+    def step(self, action):
+        before = self.state[0]
+        _, reward, terminated, truncated, info = super().step(action)
+        self.speed = (self.state[0] - before) / self.dt
+        return self._obs(), reward, terminated, truncated, info
+
+
+def _speed_learner(absolute=(1,)):
+    torch.manual_seed(0)
+    policy = LinearPolicy(1, 1, max_action=1.0)
+    with torch.no_grad():
+        policy.weight.mul_(0.1)
+        policy.bias.zero_()
+    # reward the speed: v* = 2 (the integrator's top speed is 3)
+    cost = SaturatingCost(target=torch.tensor([2.0]), weight=torch.tensor([1 / 3**2]), dims=[1])
+    x0 = tp.Gaussian(torch.zeros(2), 0.05**2 * torch.eye(2))
+    config = PILCOConfig(seed=0, policy_iterations=12, policy_max_evals=15, progress=False)
+    config.fit.max_iter = 20
+    # no GP sees v (the dynamics do not depend on it); its GP predicts its next value
+    return PILCO(
+        IntegratorWithSpeed(), policy, cost, tp.MomentMatching(), 8, x0, config,
+        policy_dims=[0], features=[0, 2], absolute_targets=absolute,
+    )  # fmt: skip
+
+
+def test_absolute_targets_dataset_model_and_checkpoint(tmp_path):
+    learner = _speed_learner()
+    learner.initial_data()
+    X, Y = learner.dataset()
+    x = learner.episodes[0].states
+    torch.testing.assert_close(Y[:, 0], x[1:, 0] - x[:-1, 0])
+    torch.testing.assert_close(Y[:, 1], x[1:, 1])  # the value, not the change
+    records = learner.learn(1, checkpoint_dir=tmp_path)
+    assert learner.model.absolute_targets == (1,)
+    # one iteration learns the speed the cost asks for, and the model predicts its cost
+    trial = learner.episodes[-1].states[1:, 1]
+    assert (trial - 2.0).abs().max() < 0.1, trial
+    assert records[-1]["incurred_cost"] < 0.2 * float(learner.episodes[0].costs.mean())
+    assert abs(records[-1]["predicted_cost"] - records[-1]["incurred_cost"]) < 0.01
+    resumed = _speed_learner()
+    resumed.resume(tmp_path)
+    assert resumed.model.absolute_targets == (1,)
+    with pytest.raises(ValueError, match="absolute_targets"):
+        _speed_learner(absolute=()).resume(tmp_path)
+    with pytest.raises(ValueError, match="out of range"):
+        _speed_learner(absolute=(2,))
+
+
 def test_bad_arguments_are_rejected():
     env = Integrator()
     policy = LinearPolicy(1, 1, max_action=1.0)

@@ -543,3 +543,78 @@ def test_fresh_random_numbers_and_bad_options():
     batch = tp.Gaussian(torch.zeros(2, 2), 0.05 * torch.eye(2).expand(2, 2, 2))
     with pytest.raises(ValueError, match="one state distribution"):
         tp.ParticleSampling(5, gradient="likelihood_ratio").rollout(dyn, policy, batch, 1)
+
+
+def _absolute_target_model():
+    """States `3` with a control `1`; target 2 is the next value itself (no GP sees x_2)."""
+    g = torch.Generator().manual_seed(5)
+    X = torch.randn(40, 4, generator=g)
+    Y = torch.stack(
+        [0.2 * torch.sin(X[:, 0] + X[:, 3]), 0.1 * X[:, 1] * X[:, 0], torch.cos(X[:, 0] - X[:, 1])],
+        -1,
+    )
+    features = [[0, 1, 3]] * 3  # x_2 is an output of the last step, not an input
+    dyn = tp.GPDynamicsModel(X, Y, features=features, absolute_targets=[2])
+    dyn.fit(max_iter=40)
+    return dyn
+
+
+def test_absolute_targets_step_matches_monte_carlo():
+    # x' = K x + Delta, K = diag(1, 1, 0): the step's moments are exact for a Gaussian x
+    dyn = _absolute_target_model()
+    assert dyn.absolute_targets == (2,)
+    torch.testing.assert_close(dyn.carry(), torch.tensor([1.0, 1.0, 0.0]))
+    policy = _ConstantPolicy(0.3)
+    x = tp.Gaussian(torch.tensor([0.1, -0.2, 5.0]), correlated_covariance(3, 0.5, 0.3))
+    nxt = tp.MomentMatching().step(dyn, policy, x)
+    # Monte Carlo of the same step: x, the GP's predictive sample at [x; u], K x + Delta
+    g = torch.Generator().manual_seed(0)
+    N = 400_000
+    with torch.no_grad():
+        xs = x.sample(N, generator=g)
+        fm, fv = dyn.posterior(torch.cat([xs, torch.full((N, 1), 0.3)], -1))
+        d = fm + fv.sqrt() * torch.randn(N, 3, generator=g)
+        ys = torch.cat([xs[:, :2], torch.zeros(N, 1)], -1) + d
+    mc = ys.mean(0)
+    se = ys.std(0) / N**0.5
+    assert ((nxt.mean - mc).abs() <= 5 * se).all(), (nxt.mean, mc)
+    yc = ys - mc
+    terms = yc.unsqueeze(-1) * yc.unsqueeze(-2)
+    cov, cov_se = terms.mean(0), terms.std(0) / N**0.5
+    assert ((nxt.cov - cov).abs() <= 5 * cov_se + 1e-9).all(), (nxt.cov, cov)
+    # x_2's old value (5.0) does not leak into the next state
+    assert abs(nxt.mean[2].item() - 5.0) > 1.0
+    # the particles take the same step, and linearisation keeps K x (its mean is the GP's at m)
+    pa = tp.ParticleSampling(num_particles=200_000, seed=1).step(dyn, policy, x)
+    torch.testing.assert_close(pa.mean, nxt.mean, atol=5e-3, rtol=0)
+    torch.testing.assert_close(pa.cov, nxt.cov, atol=5e-3, rtol=0)
+    lin = tp.Linearization().step(dyn, policy, x)
+    fm0, _ = dyn.posterior(torch.cat([x.mean, torch.tensor([0.3])])[None])
+    torch.testing.assert_close(lin.mean, dyn.carry() * x.mean + fm0[0])
+
+
+def test_absolute_targets_rollout_gradcheck():
+    dyn = _absolute_target_model()
+    x0 = tp.Gaussian(torch.tensor([0.1, -0.2, 0.0]), 0.01 * torch.eye(3))
+
+    def objective(u):
+        class P(torch.nn.Module):
+            def forward(self, x):
+                return u.expand(*x.shape[:-1], 1)
+
+            def predict(self, x):
+                return tp.Prediction(u, torch.zeros(1, 1), torch.zeros(x.dim, 1))
+
+        states = tp.MomentMatching().rollout(dyn, P(), x0, 3)
+        return states[-1].mean.sum() + states[-1].cov.sum()
+
+    assert torch.autograd.gradcheck(objective, (torch.tensor([0.2], requires_grad=True),))
+
+
+def test_absolute_targets_are_checked():
+    X, Y = torch.randn(10, 3), torch.randn(10, 2)
+    with pytest.raises(ValueError, match="absolute_targets must lie in"):
+        tp.GPDynamicsModel(X, Y, absolute_targets=[2])
+    with pytest.raises(TypeError, match="absolute_targets must be target indices"):
+        tp.GPDynamicsModel(X, Y, absolute_targets=[0.5])  # type: ignore[list-item]
+    assert tp.GPDynamicsModel(X, Y).carry() is None

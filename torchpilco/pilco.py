@@ -21,7 +21,8 @@ The environment is any Gymnasium environment whose observation is the state
 they come (measurement noise included). With an ``augment`` (e.g. angles by their
 sines and cosines) the GP's inputs are ``[z; u]`` with ``z = [x; phi(x)]``
 (`P + F`), ``features`` selects which of them each target's GP sees, and the
-policy sees ``z[policy_dims]``. The GP's targets are always ``x_{t+1} - x_t``.
+policy sees ``z[policy_dims]``. The GP's targets are ``x_{t+1} - x_t``, or
+``x_{t+1}`` itself for the state entries listed in ``absolute_targets``.
 
 Data and time. A transition is ``dt`` seconds of interaction (``dt`` from the
 config, else ``env.unwrapped.dt``); the learning curve's x-axis is the seconds
@@ -299,6 +300,11 @@ class PILCO:
         policy_dims: the entries of ``z`` the policy sees (default: all of ``z``).
         features: the GP inputs each target sees, indices into ``[z; u]``: one list for
             all targets, a list of ``D`` lists, or a `D x (P+F)` boolean mask (default: all).
+        absolute_targets: state entries whose GP target is the next value
+            ``x_{t+1,a}`` rather than the change (see
+            :class:`~torchpilco.GPDynamicsModel`); with ``features`` that hide them
+            from every GP, they are outputs of the last control period (e.g. an
+            average speed) that the cost can read.
         restart_init: optional ``f(policy, generator)`` that re-initialises the policy
             for a restart (default: perturb every parameter, ``restart_noise``).
 
@@ -321,6 +327,7 @@ class PILCO:
         policy_dims: Sequence[int] | None = None,
         features: Sequence[int] | Sequence[Sequence[int]] | Tensor | None = None,
         restart_init: Callable[[nn.Module, torch.Generator], None] | None = None,
+        absolute_targets: Sequence[int] = (),
     ) -> None:
         self.config = config or PILCOConfig()
         self.config.validate()
@@ -393,6 +400,11 @@ class PILCO:
         ):
             raise ValueError(f"policy_dims {self.policy_dims} out of range [0, {self.aug_dim})")
         self.features = self._features(features)
+        self.absolute_targets = tuple(int(a) for a in absolute_targets)
+        if any(a < 0 or a >= self.state_dim for a in self.absolute_targets):
+            raise ValueError(
+                f"absolute_targets {list(self.absolute_targets)} out of range [0, {self.state_dim})"
+            )
         self.restart_init = restart_init
         self.dt = float(
             self.config.dt if self.config.dt is not None else getattr(env.unwrapped, "dt", 1.0)
@@ -442,7 +454,7 @@ class PILCO:
 
         Returns:
             ``(inputs, targets)``: `n x (P+F)` rows ``[z(x_t); u_t]`` and `n x D`
-            differences ``x_{t+1} - x_t``.
+            differences ``x_{t+1} - x_t`` (``x_{t+1}`` in the ``absolute_targets``).
         """
         if not self.episodes:
             raise RuntimeError("no data yet: run the initial rollouts first")
@@ -450,7 +462,11 @@ class PILCO:
         xn = torch.cat([e.states[1:] for e in self.episodes])
         us = torch.cat([e.actions for e in self.episodes])
         z = xs if self.augment is None else self.augment.points(xs)
-        return torch.cat([z, us], -1), xn - xs
+        Y = xn - xs
+        if self.absolute_targets:
+            idx = list(self.absolute_targets)
+            Y[:, idx] = xn[:, idx]
+        return torch.cat([z, us], -1), Y
 
     def _policy_action(self, x: np.ndarray) -> np.ndarray:
         with torch.no_grad():
@@ -516,7 +532,9 @@ class PILCO:
         """(Re)fit the GP to all data; hyper-parameters start from the last fit."""
         X, Y = self.dataset()
         if self.model is None:
-            self.model = GPDynamicsModel(X, Y, features=self.features)
+            self.model = GPDynamicsModel(
+                X, Y, features=self.features, absolute_targets=self.absolute_targets
+            )
         else:
             self.model.set_train_data(X, Y)
             if self.config.refit_from_scratch:
@@ -1022,6 +1040,7 @@ class PILCO:
             "dt": self.dt,
             "state_dim": self.state_dim,
             "action_dim": self.action_dim,
+            "absolute_targets": list(self.absolute_targets),
             "episodes": [e.to_dict() for e in self.episodes],
             "records": self.records,
             "policy": self.policy.state_dict(),
@@ -1068,6 +1087,12 @@ class PILCO:
         ):
             if state[key] != mine:
                 raise ValueError(f"checkpoint has {key} = {state[key]} but this learner has {mine}")
+        saved = tuple(state.get("absolute_targets", ()))  # none before the option existed
+        if saved != self.absolute_targets:
+            raise ValueError(
+                f"checkpoint has absolute_targets = {list(saved)} but this learner has "
+                f"{list(self.absolute_targets)}"
+            )
         self.iteration = int(state["iteration"])
         self.horizon = int(state["horizon"])
         self.episodes = [Episode(**e) for e in state["episodes"]]
@@ -1076,7 +1101,10 @@ class PILCO:
         if state["model"] is not None:
             m = state["model"]
             self.model = GPDynamicsModel(
-                m["train_inputs"], m["train_targets"], features=m["feature_mask"]
+                m["train_inputs"],
+                m["train_targets"],
+                features=m["feature_mask"],
+                absolute_targets=self.absolute_targets,
             )
             # the fit's noise floor is a GreaterThan constraint (a fresh model has a
             # plain Positive one, whose transform ignores a loaded lower bound)

@@ -135,6 +135,10 @@ class GPDynamicsModel(nn.Module):
         features: optional per-target input subsets: a sequence of ``E`` index lists
             (or an `E x D~` boolean mask). Target ``a``'s GP then sees only its
             features; the moment matching still runs over the full input.
+        absolute_targets: the targets that are the next state's value ``x_{t+1,a}``
+            instead of its change (a quantity of the last control period, such as an
+            average speed, that no GP sees as an input). The propagators then step
+            ``x_{t+1} = K x_t + Delta`` with ``K = diag(carry())``; the GPs are the same.
 
     Example:
         >>> model = tp.GPDynamicsModel(X, Y)  # doctest: +SKIP
@@ -151,6 +155,7 @@ class GPDynamicsModel(nn.Module):
         train_inputs: Tensor,
         train_targets: Tensor,
         features: Sequence[Sequence[int]] | Tensor | None = None,
+        absolute_targets: Sequence[int] = (),
     ) -> None:
         super().__init__()
         _check_data(train_inputs, train_targets)
@@ -158,6 +163,7 @@ class GPDynamicsModel(nn.Module):
         E = train_targets.shape[1]
         self.input_dim = D
         self.output_dim = E
+        self.absolute_targets = _absolute_targets(absolute_targets, E)
         mask = self._feature_mask(features, E, D, train_inputs.device)
         self.register_buffer("feature_mask", mask)
         self.register_buffer("train_inputs", train_inputs)
@@ -204,6 +210,15 @@ class GPDynamicsModel(nn.Module):
         The kernel is stationary, so a constant column has no effect on it.
         """
         return x.unsqueeze(0) * self.feature_mask.unsqueeze(1).to(x.dtype)
+
+    def carry(self) -> Tensor | None:
+        """`E` diagonal of ``K`` in ``x_{t+1} = K x_t + Delta``: 0 for an absolute target, 1
+        for a difference; None when every target is a difference (``K = I``)."""
+        if not self.absolute_targets:
+            return None
+        k = torch.ones(self.output_dim, dtype=self.dtype, device=self.device)
+        k[list(self.absolute_targets)] = 0.0
+        return k
 
     # -- hyper-parameters -----------------------------------------------------------------
     @property
@@ -392,7 +407,8 @@ class GPDynamicsModel(nn.Module):
             )
         beta = torch.cholesky_solve(Y.mT.unsqueeze(-1), L).squeeze(-1)
         iK = torch.cholesky_inverse(L)
-        return ModelCache(X, beta, 0.5 * (iK + iK.mT), iL, alpha2, sigma2)
+        # contiguous: the pair terms read it as `E x n^2` rows
+        return ModelCache(X, beta, (0.5 * (iK + iK.mT)).contiguous(), iL, alpha2, sigma2)
 
     def posterior(self, inputs: Tensor) -> tuple[Tensor, Tensor]:
         """Latent predictive mean and variance at deterministic inputs.
@@ -454,6 +470,17 @@ class QuadForm(torch.autograd.Function):
     def backward(ctx, g: Tensor):  # type: ignore[override]
         (kiK,) = ctx.saved_tensors
         return 2 * g.unsqueeze(-1) * kiK, None
+
+
+def _absolute_targets(targets: Sequence[int], E: int) -> tuple[int, ...]:
+    if isinstance(targets, (str, bytes)) or not all(
+        isinstance(a, int) and not isinstance(a, bool) for a in targets
+    ):
+        raise TypeError(f"absolute_targets must be target indices (ints), got {targets!r}")
+    idx = tuple(sorted({int(a) for a in targets}))
+    if any(a < 0 or a >= E for a in idx):
+        raise ValueError(f"absolute_targets must lie in [0, {E}), got {list(targets)}")
+    return idx
 
 
 def _sq_dist(x1: Tensor, x2: Tensor, iL: Tensor) -> Tensor:

@@ -151,13 +151,23 @@ class Propagator(ABC):
     def _next_state(
         self, model: GPDynamicsModel, x: Gaussian, delta: Prediction, D: int
     ) -> Gaussian:
-        """``mu + mu_D``, ``S + S_D + C + C^T`` with ``C = cov[x, Delta]`` (the first `D` rows)."""
+        """``mu + mu_D``, ``S + S_D + C + C^T`` with ``C = cov[x, Delta]`` (the first `D` rows).
+
+        With absolute targets (``model.carry()`` ``k``), ``x' = K x + Delta``:
+        ``K mu + mu_D`` and ``K S K + S_D + K C + C^T K``.
+        """
         C = delta.cross_cov[..., :D, :]
         S_delta = delta.cov
         if self.observation_noise:
             S_delta = S_delta + torch.diag_embed(model.noise_var)
-        mean = x.mean + delta.mean
-        cov = x.cov + S_delta + C + C.mT
+        k = model.carry()
+        if k is None:
+            mean = x.mean + delta.mean
+            cov = x.cov + S_delta + C + C.mT
+        else:
+            KC = k.unsqueeze(-1) * C
+            mean = k * x.mean + delta.mean
+            cov = k.unsqueeze(-1) * x.cov * k + S_delta + KC + KC.mT
         return Gaussian(mean, 0.5 * (cov + cov.mT), validate=False)
 
     def rollout(

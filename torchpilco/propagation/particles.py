@@ -303,10 +303,12 @@ class ParticleSampling(Propagator):
             u = policy(zs if policy_dims is None else zs[..., list(policy_dims)])
             # 3. a sample of the GP's predictive distribution for each
             zu = torch.cat([zs, u], -1)
+            k = model.carry()  # x' = K x + Delta (K = I without absolute targets)
+            kx = xs if k is None else k * xs
             if tape is None:
-                return xs + self._sample_delta(model, zu, eps, noise=self.observation_noise)
+                return kx + self._sample_delta(model, zu, eps, noise=self.observation_noise)
             mean, std = self._delta_moments(model, zu, noise=self.observation_noise)
-            return _Sample.apply(xs + mean, std, eps, tape.tape, tape.step, self.gradient)
+            return _Sample.apply(kx + mean, std, eps, tape.tape, tape.step, self.gradient)
 
         if recompute:
             return Particles(checkpoint(advance, xs, eps, use_reentrant=False), tape)
