@@ -416,3 +416,87 @@ def test_ray_missing_message(monkeypatch, tmp_path):
     monkeypatch.setattr(builtins, "__import__", fake_import)
     with pytest.raises(ImportError, match=r"pip install torchpilco\[ray\]"):
         run_study(_tiny(tmp_path), [0], backend="ray", workers=1)
+
+
+# -- the hip-speed state ----------------------------------------------------------------------
+
+
+# check_env warns that it checks a wrapper (the wrapper is what the learner sees) and
+# that the torque (N m, the paper's action) is not a normalised action space
+@pytest.mark.filterwarnings("ignore:.*different from the unwrapped version:UserWarning")
+@pytest.mark.filterwarnings("ignore:.*For Box action spaces, we recommend using a symmetric")
+@pytest.mark.parametrize("coordinates", ["left_right", "stance_swing"])
+def test_hip_speed_state_is_the_mean_speed_of_the_last_period(coordinates):
+    from gymnasium.utils.env_checker import check_env
+
+    cfg = CompassGaitConfig(coordinates=coordinates, velocity_term="hip_speed")
+    env = make_env(cfg)
+    check_env(env, skip_render_check=True)
+    obs, info = env.reset(seed=3)
+    assert obs.shape == (5,) and env.observation_space.shape == (5,)
+    assert obs[4] == pytest.approx(info["hip_velocity_slope"][0], rel=1e-12)
+    # p(x_0)'s fifth entry is the speed of the env's starts
+    x0 = cg.initial_state(cfg)
+    v0 = np.array([env.reset(seed=k)[0][4] for k in range(200)])
+    assert abs(v0.mean() - x0.mean[4].item()) < 5 * v0.std() / math.sqrt(200)
+    assert v0.std() == pytest.approx(x0.cov[4, 4].sqrt().item(), rel=0.2)
+    walked = cg.walk(env, None, 0.6, seed=3)
+    assert walked["states"].shape[1] == 5
+    obs, info = env.reset(seed=3)
+    s = info["distance"]
+    for _ in range(4):
+        obs, _, terminated, _, info = env.step(np.array([2.0]))
+        assert obs[4] == pytest.approx((info["distance"] - s) / cfg.dt, rel=1e-12)
+        s = info["distance"]
+        if terminated:
+            break
+    # the first four entries are the walker's own observation
+    plain = make_env(CompassGaitConfig(coordinates=coordinates))
+    a, _ = plain.reset(seed=5)
+    b, _ = env.reset(seed=5)
+    np.testing.assert_array_equal(a, b[:4])
+
+
+def test_hip_speed_cost_is_exact_and_the_learner_sees_five_states():
+    cfg = CompassGaitConfig(velocity_term="hip_speed", target_speed=0.6, velocity_width=0.3)
+    cost = make_cost(cfg)
+    g = torch.Generator().manual_seed(2)
+    A = torch.randn(5, 5, generator=g)
+    x = Gaussian(torch.tensor([-0.1, 0.2, 0.8, -1.0, 0.4]), 0.05 * A @ A.mT + 0.02 * torch.eye(5))
+    ec = cost.expected(x)
+    n = 400_000
+    c = cost(x.sample(n, generator=g))
+    assert abs(ec.mean - c.mean()) < 5 * c.std() / math.sqrt(n)
+    d = c - c.mean()
+    se_var = ((d**4).mean() - c.var() ** 2).clamp_min(0).sqrt() / math.sqrt(n)
+    assert abs(ec.var - c.var()) < 5 * se_var
+    # the velocity term reads v_hip alone: a walker at v* pays only the height term
+    up = torch.tensor([[0.0, 0.3, 0.0, 0.0, 0.6], [0.0, 0.3, 0.0, 0.0, 0.0]])
+    val = cost(up)
+    assert val[0] == pytest.approx(0.0, abs=1e-12) and val[1] > 0.4
+    # the learner: 5 states, v_hip a value (absolute) target that no GP and not the policy sees
+    tiny = CompassGaitConfig(velocity_term="hip_speed", smoke=True)
+    learner = cg.make_learner(tiny)
+    assert learner.state_dim == 5 and learner.initial_state.dim == 5
+    assert learner.absolute_targets == (4,) and learner.policy_dims == [0, 1, 2, 3]
+    learner.initial_data()
+    X, Y = learner.dataset()
+    n_real = sum(len(e.actions) for e in learner.episodes)
+    assert X.shape == (2 * n_real, 6) and Y.shape == (2 * n_real, 5)
+    states = torch.cat([e.states[1:] for e in learner.episodes])
+    torch.testing.assert_close(Y[:n_real, 4], states[:, 4])  # the value, not its change
+    torch.testing.assert_close(Y[n_real:, 4], states[:, 4])  # the same for the mirrored legs
+    torch.testing.assert_close(X[n_real:, 5], -X[:n_real, 5])  # the torque flips
+    model = learner.fit_model()
+    assert not model.feature_mask[:, 4].any() and model.feature_mask[:, 5].all()
+    assert tiny.state_names[-1] == cg.HIP_SPEED_NAME
+    with pytest.raises(ValueError, match="do not combine"):
+        CompassGaitConfig(
+            coordinates="stance_swing", guard_feature=True, velocity_term="hip_speed"
+        ).validate()
+
+
+def test_smoke_run_with_the_hip_speed_state(tmp_path):
+    res = run(_tiny(tmp_path, velocity_term="hip_speed", recording="auto"))
+    assert res.records and np.isfinite(res.records[-1]["predicted_cost"])
+    assert os.path.exists(tmp_path / "run" / "run.rrd")

@@ -139,6 +139,10 @@ STATE_NAMES = {
     "left_right": ("q_l", "q_r", "dq_l", "dq_r"),
     "stance_swing": ("th_st", "th_sw", "dth_st", "dth_sw"),
 }
+#: the fifth state of ``velocity_term="hip_speed"``: the hip's mean speed up the slope
+#: over the last control period (m/s)
+HIP_SPEED_NAME = "v_hip"
+_VELOCITY_TERMS = ("soft_or", "stance_weighted", "hip_speed")
 _COSTS = ("height", "height_velocity")
 
 
@@ -197,7 +201,14 @@ class CompassGaitConfig:
             and moving forward at ``v*``) or ``"stance_weighted"`` (leg ``i``'s term
             counts only while the other leg is away from the vertical, by the factor
             ``1 - exp(-q_j^2 / (2 a_s^2))``: the swing leg swinging back past the vertical
-            next to the stance leg earns nothing). Ignored in stance/swing coordinates.
+            next to the stance leg earns nothing); these two are ignored in stance/swing
+            coordinates. ``"hip_speed"``, in either coordinates: the state gains a fifth
+            entry, ``v_hip``, the hip's mean speed up the slope over the last control
+            period (its displacement over ``dt``; :func:`make_env`), which the GP
+            predicts as a value (``absolute_targets``) from the state and torque and
+            no GP or policy sees; the velocity term is ``1 - exp(-(v_hip - v*)^2 /
+            (2 b^2))``. It rewards distance walked, which no per-state term of the
+            leg angles and rates can tell apart from a fast-swinging leg.
         stance_width: ``a_s`` (rad) of ``"stance_weighted"``.
         optimizer: ``"lbfgs"`` or ``"adam"``.
         adam_lr: Adam's learning rate.
@@ -312,10 +323,12 @@ class CompassGaitConfig:
             )
         if self.cost not in _COSTS:
             raise ValueError(f"cost must be one of {_COSTS}, got {self.cost!r}")
-        if self.velocity_term not in ("soft_or", "stance_weighted"):
+        if self.velocity_term not in _VELOCITY_TERMS:
             raise ValueError(
-                f"velocity_term must be 'soft_or' or 'stance_weighted', got {self.velocity_term!r}"
+                f"velocity_term must be one of {_VELOCITY_TERMS}, got {self.velocity_term!r}"
             )
+        if self.velocity_term == "hip_speed" and self.guard_feature:
+            raise ValueError("velocity_term='hip_speed' and guard_feature=True do not combine")
         if self.policy_parametrization not in ("weights", "targets"):
             raise ValueError(
                 "policy_parametrization must be 'weights' or 'targets', got "
@@ -407,6 +420,17 @@ class CompassGaitConfig:
     def horizon(self) -> int:
         """``T``, steps per trial and prediction."""
         return max(1, self.steps(self.horizon_seconds))
+
+    @property
+    def hip_speed(self) -> bool:
+        """Whether the state has the fifth entry ``v_hip`` (``velocity_term="hip_speed"``)."""
+        return self.velocity_term == "hip_speed"
+
+    @property
+    def state_names(self) -> tuple[str, ...]:
+        """Names of the learner's state entries."""
+        names = STATE_NAMES[self.coordinates]
+        return (*names, HIP_SPEED_NAME) if self.hip_speed else names
 
 
 def parse_seeds(text: str | Sequence[int]) -> list[int]:
@@ -626,6 +650,51 @@ def _swing_torque_wrapper_class():
     return LeftRightSwingTorque
 
 
+def _hip_speed_wrapper_class():
+    import gymnasium
+
+    class HipSpeedObservation(gymnasium.Wrapper):
+        """Observations ``[x; v_hip]``: the state and the hip's mean speed up the slope
+        over the last control period, ``(s_hip(t) - s_hip(t - dt)) / dt`` (m/s).
+
+        At a reset ``v_hip`` is the hip's instantaneous speed up the slope (zero at the
+        experiment's initial mean, whose stance leg is at rest). Actions pass through.
+
+        Args:
+            env: an environment of :func:`make_env` (a compass gait walker or its
+                left/right wrapper).
+        """
+
+        def __init__(self, env) -> None:
+            super().__init__(env)
+            self.dt = float(env.dt)
+            self.params = env.params
+            self.coordinates = env.coordinates
+            # the hip moves at most l times the leg rates' bound
+            bound = float(env.params.l * env.observation_space.high[2])
+            low = np.append(env.observation_space.low, -bound)
+            high = np.append(env.observation_space.high, bound)
+            self.observation_space = gymnasium.spaces.Box(low, high, dtype=np.float64)
+            self._distance = 0.0
+
+        def reset(self, *, seed=None, options=None):
+            obs, info = self.env.reset(seed=seed, options=options)
+            self._distance = float(info["distance"])
+            return self._observe(obs, float(info["hip_velocity_slope"][0])), info
+
+        def step(self, action):
+            obs, reward, terminated, truncated, info = self.env.step(action)
+            speed = (float(info["distance"]) - self._distance) / self.dt
+            self._distance = float(info["distance"])
+            return self._observe(obs, speed), reward, terminated, truncated, info
+
+        @staticmethod
+        def _observe(obs, speed: float) -> np.ndarray:
+            return np.append(np.asarray(obs, dtype=np.float64), speed)
+
+    return HipSpeedObservation
+
+
 def make_env(config: CompassGaitConfig, **kwargs: Any):
     """The walker of a config: 1 degree uphill, ``dt``, its coordinates and ``p(x_0)``.
 
@@ -640,8 +709,12 @@ def make_env(config: CompassGaitConfig, **kwargs: Any):
         config: the configuration.
         **kwargs: more :class:`~walkers.compass_gait.CompassGaitEnv` arguments.
 
+    With ``velocity_term="hip_speed"`` the observation gains ``v_hip``, the hip's mean
+    speed up the slope over the last control period (``HipSpeedObservation``).
+
     Returns:
-        The environment (observation `4` in ``config.coordinates``, action `1` in N m).
+        The environment (observation `4` in ``config.coordinates``, `5` with ``v_hip``;
+        action `1` in N m).
     """
     from walkers.compass_gait import CompassGaitEnv, CompassGaitParams
 
@@ -657,7 +730,8 @@ def make_env(config: CompassGaitConfig, **kwargs: Any):
         initial_cov=config.initial_var * np.eye(4),
         **kwargs,
     )
-    return _swing_torque_wrapper_class()(env) if wrap else env
+    env = _swing_torque_wrapper_class()(env) if wrap else env
+    return _hip_speed_wrapper_class()(env) if config.hip_speed else env
 
 
 def make_cost(config: CompassGaitConfig, leg_length: float = 1.0):
@@ -668,8 +742,8 @@ def make_cost(config: CompassGaitConfig, leg_length: float = 1.0):
         leg_length: ``l`` (m), converts leg rates to hip speeds.
 
     Returns:
-        A :class:`~torchpilco.costs.Cost` of the `4`-dim state, values in ``[0, 1]``, with
-        exact ``E[c]`` and ``var[c]`` under a Gaussian state.
+        A :class:`~torchpilco.costs.Cost` of the `4`-dim state (`5` with ``v_hip``),
+        values in ``[0, 1]``, with exact ``E[c]`` and ``var[c]`` under a Gaussian state.
     """
     from torchpilco.costs import ConstantCost, SaturatingCost
 
@@ -697,7 +771,7 @@ def make_cost(config: CompassGaitConfig, leg_length: float = 1.0):
                 + sat([0.0, w_target], [wq, wv], [1, 3])
                 - sat([0.0, 0.0, w_target, w_target], [wq, wq, wv, wv], [0, 1, 2, 3])
             )
-        else:
+        elif config.velocity_term == "stance_weighted":
             # c_v = 1 - r_l (1 - s_r) - r_r (1 - s_l), s_j = exp(-q_j^2 / (2 a_s^2)); with
             # S = 1 - (a Gaussian): r_i = 1 - S_ri, r_i s_j = 1 - S_ri,sj, so
             # c_v = 1 + S_rl - S_rl,sr + S_rr - S_rr,sl (each S a saturating cost)
@@ -709,6 +783,9 @@ def make_cost(config: CompassGaitConfig, leg_length: float = 1.0):
                 + sat([0.0, w_target], [wq, wv], [1, 3])
                 - sat([0.0, 0.0, w_target], [ws, wq, wv], [0, 1, 3])
             )
+    if config.hip_speed:
+        # v_hip is the hip's speed itself (m/s): b and v* apply to it directly
+        c_v = sat([config.target_speed], [1.0 / config.velocity_width**2], [4])
     if config.cost == "height":
         return 1.0 * c_h
     w = float(config.velocity_weight)
@@ -750,16 +827,17 @@ def _mirror_learner_class():
 
         def dataset(self):
             X, Y = super().dataset()
-            idx = list(MIRROR)
-            Xm = torch.cat([X[:, idx], -X[:, 4:5]], -1)
-            return torch.cat([X, Xm]), torch.cat([Y, Y[:, idx]])
+            # the legs swap; any further entries (v_hip) are the same for either leg
+            P = self.aug_dim
+            idx = list(MIRROR) + list(range(4, P))
+            Xm = torch.cat([X[:, idx], -X[:, P:]], -1)
+            return torch.cat([X, Xm]), torch.cat([Y, Y[:, idx[: Y.shape[1]]]])
 
     return MirrorDataPILCO
 
 
 def make_learner(config: CompassGaitConfig):
     """The :class:`~torchpilco.PILCO` learner of a config (env, policy, cost, propagator)."""
-    from torchpilco.distributions import Gaussian
     from torchpilco.models.gp_dynamics import FitConfig
     from torchpilco.pilco import PILCO, PILCOConfig
 
@@ -767,9 +845,7 @@ def make_learner(config: CompassGaitConfig):
     cfg.validate()
     dtype = torch.float64
     env = make_env(cfg)
-    x0 = Gaussian(
-        torch.tensor(cfg.initial_mean, dtype=dtype), cfg.initial_var * torch.eye(4, dtype=dtype)
-    )
+    x0 = initial_state(cfg, env.params)
     prop = _make_propagator(cfg)
     pcfg = PILCOConfig(
         seed=cfg.seed,
@@ -797,6 +873,9 @@ def make_learner(config: CompassGaitConfig):
     mirror = cfg.mirror_data and cfg.coordinates == "left_right"
     cls = _mirror_learner_class() if mirror else PILCO
     guard = guard_augmentation(env.params.gamma, cfg.dt) if cfg.guard_feature else None
+    # with v_hip, no GP and not the policy sees it (the walker's dynamics do not depend
+    # on it); its GP predicts its next value from [x; u]
+    hip = cfg.hip_speed
     return cls(
         env,
         make_policy(cfg),
@@ -806,8 +885,43 @@ def make_learner(config: CompassGaitConfig):
         initial_state=x0,
         config=pcfg,
         augment=guard,
-        policy_dims=[0, 1, 2, 3] if guard is not None else None,
+        policy_dims=[0, 1, 2, 3] if guard is not None or hip else None,
+        features=[0, 1, 2, 3, 5] if hip else None,
+        absolute_targets=[4] if hip else (),
     )
+
+
+def initial_state(config: CompassGaitConfig, params=None):
+    """``p(x_0) = N(mu_0, initial_var I)`` in the learner's coordinates.
+
+    With ``velocity_term="hip_speed"`` the fifth entry is the hip's speed up the slope
+    at the start, ``v = l dq_l cos(q_l - gamma)`` (the left leg in stance), what the
+    env's first observation reports; its moments are those of the linearisation at
+    ``mu_0`` (the spread is 0.01 rad/s, over which ``v`` is linear to about 1e-4).
+
+    Args:
+        config: the configuration.
+        params: the walker's :class:`~walkers.compass_gait.CompassGaitParams` (default:
+            those of :func:`make_env`).
+
+    Returns:
+        A Gaussian with mean `4` (`5` with ``v_hip``).
+    """
+    dtype = torch.float64
+    m = torch.tensor(config.initial_mean, dtype=dtype)
+    S = config.initial_var * torch.eye(4, dtype=dtype)
+    if not config.hip_speed:
+        return Gaussian(m, S)
+    if params is None:
+        params = make_env(config).params
+    rel = float(m[0]) - params.gamma
+    v = params.l * float(m[2]) * math.cos(rel)
+    J = torch.tensor(
+        [-params.l * float(m[2]) * math.sin(rel), 0.0, params.l * math.cos(rel), 0.0], dtype=dtype
+    )
+    SJ = S @ J
+    cov = torch.cat([torch.cat([S, SJ[:, None]], 1), torch.cat([SJ, (J @ SJ)[None]])[None]], 0)
+    return Gaussian(torch.cat([m, torch.tensor([v], dtype=dtype)]), cov)
 
 
 def guard_augmentation(gamma: float, dt: float):
@@ -1127,7 +1241,7 @@ def _log_walker(rec, learner, iteration: int, config: CompassGaitConfig) -> None
     ro = _replay(learner, trial[iteration - 1])
     log_compass_gait_rollout(
         rec,
-        ro["states"],
+        ro["states"][:, :4],
         ro["stance"],
         ro["times"],
         params=learner.env.unwrapped.params,
@@ -1221,7 +1335,7 @@ def run(config: CompassGaitConfig) -> ExperimentResult | StudyResult:
             checkpoint_dir=cfg.out,
             recording=rec,
             resume=False,
-            state_names=STATE_NAMES[cfg.coordinates],
+            state_names=cfg.state_names,
             callback=after,
         )
     if rec is not None:
