@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import os
@@ -457,8 +458,18 @@ def test_hip_speed_state_is_the_mean_speed_of_the_last_period(coordinates):
     np.testing.assert_array_equal(a, b[:4])
 
 
-def test_hip_speed_cost_is_exact_and_the_learner_sees_five_states():
-    cfg = CompassGaitConfig(velocity_term="hip_speed", target_speed=0.6, velocity_width=0.3)
+@pytest.mark.parametrize(
+    "coordinates, velocity_term",
+    [
+        ("left_right", "hip_speed"),
+        ("left_right", "hip_speed_upright"),
+        ("stance_swing", "hip_speed_upright"),
+    ],
+)
+def test_hip_speed_cost_is_exact(coordinates, velocity_term):
+    cfg = CompassGaitConfig(
+        coordinates=coordinates, velocity_term=velocity_term, target_speed=0.6, velocity_width=0.3
+    )
     cost = make_cost(cfg)
     g = torch.Generator().manual_seed(2)
     A = torch.randn(5, 5, generator=g)
@@ -470,10 +481,18 @@ def test_hip_speed_cost_is_exact_and_the_learner_sees_five_states():
     d = c - c.mean()
     se_var = ((d**4).mean() - c.var() ** 2).clamp_min(0).sqrt() / math.sqrt(n)
     assert abs(ec.var - c.var()) < 5 * se_var
-    # the velocity term reads v_hip alone: a walker at v* pays only the height term
-    up = torch.tensor([[0.0, 0.3, 0.0, 0.0, 0.6], [0.0, 0.3, 0.0, 0.0, 0.0]])
-    val = cost(up)
+    # a walker at v* with a leg upright pays only the height term; at rest it pays more,
+    # and with "upright" a fast hip over splayed legs (a fall forward) pays nearly all of it
+    val = cost(torch.tensor([[0.0, 0.3, 0.0, 0.0, 0.6], [0.0, 0.3, 0.0, 0.0, 0.0]]))
     assert val[0] == pytest.approx(0.0, abs=1e-12) and val[1] > 0.4
+    fall = torch.tensor([[1.2, -1.2, 0.0, 0.0, 0.6]])
+    plain = make_cost(dataclasses.replace(cfg, velocity_term="hip_speed"))
+    assert plain(fall)[0] < 0.55  # the plain term: the speed of a fall earns its half
+    if velocity_term == "hip_speed_upright":
+        assert cost(fall)[0] > plain(fall)[0] + 0.3
+
+
+def test_hip_speed_learner_sees_five_states():
     # the learner: 5 states, v_hip a value (absolute) target that no GP and not the policy sees
     tiny = CompassGaitConfig(velocity_term="hip_speed", smoke=True)
     learner = cg.make_learner(tiny)

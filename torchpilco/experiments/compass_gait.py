@@ -142,7 +142,7 @@ STATE_NAMES = {
 #: the fifth state of ``velocity_term="hip_speed"``: the hip's mean speed up the slope
 #: over the last control period (m/s)
 HIP_SPEED_NAME = "v_hip"
-_VELOCITY_TERMS = ("soft_or", "stance_weighted", "hip_speed")
+_VELOCITY_TERMS = ("soft_or", "stance_weighted", "hip_speed", "hip_speed_upright")
 _COSTS = ("height", "height_velocity")
 
 
@@ -209,6 +209,11 @@ class CompassGaitConfig:
             no GP or policy sees; the velocity term is ``1 - exp(-(v_hip - v*)^2 /
             (2 b^2))``. It rewards distance walked, which no per-state term of the
             leg angles and rates can tell apart from a fast-swinging leg.
+            ``"hip_speed_upright"``: the same state, with the speed rewarded only while
+            a leg is near the vertical (window ``a_v``), so that a fall forward, fast
+            but with both legs far from the vertical, earns little:
+            ``1 - r(v_hip) (s_l + s_r - s_l s_r)`` with ``s_i = exp(-q_i^2 / (2 a_v^2))``
+            (stance/swing: ``1 - r(v_hip) s_st``).
         stance_width: ``a_s`` (rad) of ``"stance_weighted"``.
         optimizer: ``"lbfgs"`` or ``"adam"``.
         adam_lr: Adam's learning rate.
@@ -423,8 +428,9 @@ class CompassGaitConfig:
 
     @property
     def hip_speed(self) -> bool:
-        """Whether the state has the fifth entry ``v_hip`` (``velocity_term="hip_speed"``)."""
-        return self.velocity_term == "hip_speed"
+        """Whether the state has the fifth entry ``v_hip`` (``velocity_term="hip_speed"``
+        or ``"hip_speed_upright"``)."""
+        return self.velocity_term in ("hip_speed", "hip_speed_upright")
 
     @property
     def state_names(self) -> tuple[str, ...]:
@@ -785,7 +791,18 @@ def make_cost(config: CompassGaitConfig, leg_length: float = 1.0):
             )
     if config.hip_speed:
         # v_hip is the hip's speed itself (m/s): b and v* apply to it directly
-        c_v = sat([config.target_speed], [1.0 / config.velocity_width**2], [4])
+        v_star, wb = config.target_speed, 1.0 / config.velocity_width**2
+        if config.velocity_term == "hip_speed":
+            c_v = sat([v_star], [wb], [4])
+        elif config.coordinates == "stance_swing":
+            c_v = sat([0.0, v_star], [wq, wb], [0, 4])
+        else:
+            # 1 - r (s_l + s_r - s_l s_r) = S[r s_l] + S[r s_r] - S[r s_l s_r], S[g] = 1 - g
+            c_v = (
+                sat([0.0, v_star], [wq, wb], [0, 4])
+                + sat([0.0, v_star], [wq, wb], [1, 4])
+                - sat([0.0, 0.0, v_star], [wq, wq, wb], [0, 1, 4])
+            )
     if config.cost == "height":
         return 1.0 * c_h
     w = float(config.velocity_weight)
