@@ -509,10 +509,11 @@ def test_hip_speed_learner_sees_five_states():
     model = learner.fit_model()
     assert not model.feature_mask[:, 4].any() and model.feature_mask[:, 5].all()
     assert tiny.state_names[-1] == cg.HIP_SPEED_NAME
-    with pytest.raises(ValueError, match="do not combine"):
-        CompassGaitConfig(
-            coordinates="stance_swing", guard_feature=True, velocity_term="hip_speed"
-        ).validate()
+    for term in ("hip_speed", "hip_speed_upright"):
+        with pytest.raises(ValueError, match="do not combine"):
+            CompassGaitConfig(
+                coordinates="stance_swing", guard_feature=True, velocity_term=term
+            ).validate()
 
 
 def test_smoke_run_with_the_hip_speed_state(tmp_path):

@@ -67,6 +67,10 @@ the sample mean and variance). With ``e(q) = exp(-q^2 / (2 a_h^2))`` and
   exact. ``c_h <= min_i (1 - e(q_i))`` with equality when one leg is vertical; while the
   swing leg is the more inclined one this is the height cost of the stance leg up to
   the other leg's factor.
+* ``velocity_term="hip_speed"`` (either coordinates; outside the paper's R^5 -> R^4
+  model): the state gains ``v_hip``, the hip's mean speed up the slope over the last
+  control period, which the GP predicts as a value and no GP or policy sees, and
+  ``c_v = 1 - exp(-(v_hip - v*)^2 / (2 b^2))``: it rewards distance walked.
 
 Success (the issue's test): from ``test_starts`` (10) states drawn from ``p(x_0)``,
 walk ``test_seconds`` (10 s) of simulated time; a start succeeds with no fall, at
@@ -113,8 +117,10 @@ __all__ = [
     "CompassGaitConfig",
     "INITIAL_MEAN",
     "STATE_NAMES",
+    "HIP_SPEED_NAME",
     "MirrorRBFPolicy",
     "evaluate_policy",
+    "initial_state",
     "make_cost",
     "make_env",
     "make_learner",
@@ -332,8 +338,10 @@ class CompassGaitConfig:
             raise ValueError(
                 f"velocity_term must be one of {_VELOCITY_TERMS}, got {self.velocity_term!r}"
             )
-        if self.velocity_term == "hip_speed" and self.guard_feature:
-            raise ValueError("velocity_term='hip_speed' and guard_feature=True do not combine")
+        if self.hip_speed and self.guard_feature:
+            raise ValueError(
+                f"velocity_term={self.velocity_term!r} and guard_feature=True do not combine"
+            )
         if self.policy_parametrization not in ("weights", "targets"):
             raise ValueError(
                 "policy_parametrization must be 'weights' or 'targets', got "
