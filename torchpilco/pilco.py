@@ -400,7 +400,7 @@ class PILCO:
         ):
             raise ValueError(f"policy_dims {self.policy_dims} out of range [0, {self.aug_dim})")
         self.features = self._features(features)
-        self.absolute_targets = tuple(int(a) for a in absolute_targets)
+        self.absolute_targets = tuple(sorted({int(a) for a in absolute_targets}))
         if any(a < 0 or a >= self.state_dim for a in self.absolute_targets):
             raise ValueError(
                 f"absolute_targets {list(self.absolute_targets)} out of range [0, {self.state_dim})"

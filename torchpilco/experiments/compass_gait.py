@@ -671,8 +671,8 @@ def _hip_speed_wrapper_class():
         """Observations ``[x; v_hip]``: the state and the hip's mean speed up the slope
         over the last control period, ``(s_hip(t) - s_hip(t - dt)) / dt`` (m/s).
 
-        At a reset ``v_hip`` is the hip's instantaneous speed up the slope (zero at the
-        experiment's initial mean, whose stance leg is at rest). Actions pass through.
+        At a reset ``v_hip`` is the hip's instantaneous speed up the slope (1.40 m/s at
+        the experiment's initial mean; :func:`initial_state`). Actions pass through.
 
         Args:
             env: an environment of :func:`make_env` (a compass gait walker or its
