@@ -13,8 +13,10 @@ the true walker from 5 test starts, the cost per time step over horizons of 2, 3
 * ``zero``: zero torque on the same walker (one vault over the stance foot, then a fall);
 
 for the cost variants of :func:`~torchpilco.experiments.compass_gait.make_cost`
-(``velocity_term`` soft_or or stance_weighted in left/right coordinates, and the
-stance/swing cost on the stance/swing states of the same walks) over a grid of
+(``velocity_term`` soft_or, stance_weighted, hip_speed or hip_speed_upright in left/right
+coordinates, and the stance/swing cost on the stance/swing states of the same walks; the
+hip-speed variants read ``v_hip``, the hip's mean speed over each control period, computed
+from every walk's hip positions) over a grid of
 ``velocity_weight``, ``target_speed`` and ``velocity_width`` (and ``velocity_window``,
 ``--windows``). A fallen walker pays 1 per
 missing step, as in the learning curve.
@@ -37,6 +39,20 @@ import torch
 
 from torchpilco.cli import build_config
 from torchpilco.experiments import compass_gait as cg
+
+
+def hip_speeds(walk: dict[str, Any], params, dt: float) -> np.ndarray:
+    """`T` ``v_hip`` of a walk: its hip's mean speed up the slope over each control period.
+
+    The first entry is the start's instantaneous speed, as the hip-speed env reports it.
+    """
+    ss = np.asarray(walk["states_stance_swing"])
+    rel = ss[:, 0] - params.gamma
+    s_hip = np.asarray(walk["stance_foot_s"]) + params.l * np.sin(rel)
+    v = np.empty(len(s_hip))
+    v[0] = params.l * ss[0, 2] * np.cos(rel[0])
+    v[1:] = np.diff(s_hip) / dt
+    return v
 
 
 def main(argv=None) -> None:
@@ -75,6 +91,12 @@ def main(argv=None) -> None:
         "learned": ([cg.walk(learner.env, cg._policy_fn(learner), 10.0, seed=s) for s in seeds], run_cfg.dt),
         "zero": ([cg.walk(env, None, 10.0, seed=s) for s in seeds], ref_cfg.dt),
     }  # fmt: skip
+    params = env.unwrapped.params
+    for ws, dt in walks.values():
+        for one in ws:
+            one["states_hip_speed"] = np.column_stack(
+                [np.asarray(one["states"])[:, :4], hip_speeds(one, params, dt)]
+            )
     for name, (ws, _) in walks.items():
         print(
             f"{name:>9}: steps {[w['num_steps'] for w in ws]}, distance "
@@ -89,7 +111,13 @@ def main(argv=None) -> None:
         f"{'cost':>15} {'a_v':>4} {'w_v':>4} {'v*':>4} {'b':>4} | "
         + " | ".join(f"H={h:g} s: ref / learned / zero" for h in horizons)
     )
-    variants = [("left_right", "soft_or"), ("left_right", "stance_weighted"), ("stance_swing", "")]
+    variants = [
+        ("left_right", "soft_or"),
+        ("left_right", "stance_weighted"),
+        ("stance_swing", ""),
+        ("left_right", "hip_speed"),
+        ("left_right", "hip_speed_upright"),
+    ]
     for (coords, term), a, w, v, b in itertools.product(
         variants, windows, (1.0, 3.0), (0.3, 0.6, 1.0), (0.3, 0.6)
     ):
@@ -104,6 +132,8 @@ def main(argv=None) -> None:
             kw["velocity_term"] = term
         cost = cg.make_cost(cg.CompassGaitConfig(**kw))
         key = "states" if coords == "left_right" else "states_stance_swing"
+        if term.startswith("hip_speed"):
+            key = "states_hip_speed"
         cells = []
         for h in horizons:
             vals = []
