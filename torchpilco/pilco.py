@@ -68,7 +68,7 @@ from torch import Tensor, nn
 from torchpilco._io import write_json
 from torchpilco.costs.base import Cost
 from torchpilco.distributions import Gaussian, Particles, mixture_moments
-from torchpilco.models.gp_dynamics import FitConfig, GPDynamicsModel
+from torchpilco.models.gp_dynamics import FitConfig, GPDynamicsModel, absolute_target_indices
 from torchpilco.propagation.base import Augmentation, Propagator
 from torchpilco.propagation.particles import ParticleSampling
 
@@ -400,11 +400,7 @@ class PILCO:
         ):
             raise ValueError(f"policy_dims {self.policy_dims} out of range [0, {self.aug_dim})")
         self.features = self._features(features)
-        self.absolute_targets = tuple(sorted({int(a) for a in absolute_targets}))
-        if any(a < 0 or a >= self.state_dim for a in self.absolute_targets):
-            raise ValueError(
-                f"absolute_targets {list(self.absolute_targets)} out of range [0, {self.state_dim})"
-            )
+        self.absolute_targets = absolute_target_indices(absolute_targets, self.state_dim)
         self.restart_init = restart_init
         self.dt = float(
             self.config.dt if self.config.dt is not None else getattr(env.unwrapped, "dt", 1.0)

@@ -15,6 +15,7 @@ a hyper-parameter changes (GPyTorch's prediction caches are never relied on).
 from __future__ import annotations
 
 import math
+import numbers
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -163,7 +164,7 @@ class GPDynamicsModel(nn.Module):
         E = train_targets.shape[1]
         self.input_dim = D
         self.output_dim = E
-        self.absolute_targets = _absolute_targets(absolute_targets, E)
+        self.absolute_targets = absolute_target_indices(absolute_targets, E)
         mask = self._feature_mask(features, E, D, train_inputs.device)
         self.register_buffer("feature_mask", mask)
         self.register_buffer("train_inputs", train_inputs)
@@ -472,14 +473,19 @@ class QuadForm(torch.autograd.Function):
         return 2 * g.unsqueeze(-1) * kiK, None
 
 
-def _absolute_targets(targets: Sequence[int], E: int) -> tuple[int, ...]:
+def absolute_target_indices(targets: Sequence[int], E: int) -> tuple[int, ...]:
+    """``absolute_targets`` checked and normalised: sorted unique indices in ``[0, E)``.
+
+    Shared by :class:`GPDynamicsModel` and :class:`~torchpilco.PILCO` (which checks them
+    against the state before a model exists). Integers of any integral type are taken.
+    """
     if isinstance(targets, (str, bytes)) or not all(
-        isinstance(a, int) and not isinstance(a, bool) for a in targets
+        isinstance(a, numbers.Integral) and not isinstance(a, bool) for a in targets
     ):
         raise TypeError(f"absolute_targets must be target indices (ints), got {targets!r}")
     idx = tuple(sorted({int(a) for a in targets}))
     if any(a < 0 or a >= E for a in idx):
-        raise ValueError(f"absolute_targets must lie in [0, {E}), got {list(targets)}")
+        raise ValueError(f"absolute_targets must lie in [0, {E}), got {list(idx)}: out of range")
     return idx
 
 
