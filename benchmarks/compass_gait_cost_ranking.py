@@ -39,6 +39,7 @@ import torch
 
 from torchpilco.cli import build_config
 from torchpilco.experiments import compass_gait as cg
+from walkers.compass_gait import hip_kinematics
 
 
 def hip_speeds(walk: dict[str, Any], params, dt: float) -> np.ndarray:
@@ -46,11 +47,10 @@ def hip_speeds(walk: dict[str, Any], params, dt: float) -> np.ndarray:
 
     The first entry is the start's instantaneous speed, as the hip-speed env reports it.
     """
-    ss = np.asarray(walk["states_stance_swing"])
-    rel = ss[:, 0] - params.gamma
-    s_hip = np.asarray(walk["stance_foot_s"]) + params.l * np.sin(rel)
+    hip = hip_kinematics(np.asarray(walk["states_stance_swing"]), params)
+    s_hip = np.asarray(walk["stance_foot_s"]) + hip["position_slope"][:, 0]
     v = np.empty(len(s_hip))
-    v[0] = params.l * ss[0, 2] * np.cos(rel[0])
+    v[0] = hip["velocity_slope"][0, 0]
     v[1:] = np.diff(s_hip) / dt
     return v
 

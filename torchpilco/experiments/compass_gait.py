@@ -671,7 +671,7 @@ def _hip_speed_wrapper_class():
         """Observations ``[x; v_hip]``: the state and the hip's mean speed up the slope
         over the last control period, ``(s_hip(t) - s_hip(t - dt)) / dt`` (m/s).
 
-        At a reset ``v_hip`` is the hip's instantaneous speed up the slope (1.40 m/s at
+        At a reset ``v_hip`` is the hip's instantaneous speed up the slope (1.41 m/s at
         the experiment's initial mean; :func:`initial_state`). Actions pass through.
 
         Args:
@@ -932,21 +932,27 @@ def initial_state(config: CompassGaitConfig, params=None):
     Returns:
         A Gaussian with mean `4` (`5` with ``v_hip``).
     """
+    from walkers.compass_gait import hip_kinematics
+
     dtype = torch.float64
-    m = torch.tensor(config.initial_mean, dtype=dtype)
-    S = config.initial_var * torch.eye(4, dtype=dtype)
+    x0 = Gaussian(
+        torch.tensor(config.initial_mean, dtype=dtype),
+        config.initial_var * torch.eye(4, dtype=dtype),
+    )
     if not config.hip_speed:
-        return Gaussian(m, S)
+        return x0
     if params is None:
         params = make_env(config).params
-    rel = float(m[0]) - params.gamma
-    v = params.l * float(m[2]) * math.cos(rel)
+    mu = np.asarray(config.initial_mean, dtype=np.float64)
+    v = float(hip_kinematics(mu, params)["velocity_slope"][0])
+    # dv/dx of v = l dq_l cos(q_l - gamma) at mu_0
+    rel = mu[0] - params.gamma
     J = torch.tensor(
-        [-params.l * float(m[2]) * math.sin(rel), 0.0, params.l * math.cos(rel), 0.0], dtype=dtype
+        [-params.l * mu[2] * math.sin(rel), 0.0, params.l * math.cos(rel), 0.0], dtype=dtype
     )
-    SJ = S @ J
-    cov = torch.cat([torch.cat([S, SJ[:, None]], 1), torch.cat([SJ, (J @ SJ)[None]])[None]], 0)
-    return Gaussian(torch.cat([m, torch.tensor([v], dtype=dtype)]), cov)
+    SJ = x0.cov @ J
+    v_pred = Prediction(torch.tensor([v], dtype=dtype), (J @ SJ).reshape(1, 1), SJ[:, None])
+    return x0.joint(v_pred)
 
 
 def guard_augmentation(gamma: float, dt: float):
