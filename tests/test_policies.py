@@ -15,7 +15,7 @@ from torchpilco.policies import (
     saturate_points,
     saturation_moments,
 )
-from torchpilco.policies.rbf import _rbf_gain
+from torchpilco.policies.rbf import rbf_moments
 from torchpilco.propagation.base import PolicyLike
 from torchpilco.propagation.moment_matching import se_moments
 from torchpilco.testing import (
@@ -102,16 +102,42 @@ def test_rbf_network_exact_mc(x4):
     assert_prediction_matches_samples(p, s, pi(s))
 
 
-def test_rbf_matches_private_gain_and_se_moments(x4):
+def test_rbf_moments_equal_se_moments(x4):
+    # rbf_moments is se_moments for widths shared by all outputs (beta = w^T, alpha^2 = 1)
     pi = _rbf(F=3)
     p = pi.predict(x4)
     il2 = torch.exp(-2 * pi.log_lengthscales)
-    T = _rbf_gain(x4.mean, x4.cov, pi.centres, pi.weights, il2)
-    torch.testing.assert_close(p.cross_cov, x4.cov @ T)
     m, C, X = se_moments(
         x4.mean, x4.cov, pi.centres, pi.weights.T, il2.expand(3, 4), torch.ones(3), None
     )
-    torch.testing.assert_close(p.mean, m)
+    mean, cov, T = rbf_moments(x4.mean, x4.cov, pi.centres, pi.weights, il2)
+    torch.testing.assert_close(mean, m, rtol=0, atol=1e-12)
+    torch.testing.assert_close(cov, C, rtol=0, atol=1e-12)
+    torch.testing.assert_close(x4.cov @ T, X, rtol=0, atol=1e-12)
+    torch.testing.assert_close(p.cross_cov, x4.cov @ T)
+    # a batch of inputs, broadcast, one at a time
+    mb = torch.stack([x4.mean, -x4.mean])
+    Sb = torch.stack([x4.cov, 3 * x4.cov])
+    batch = rbf_moments(mb, Sb, pi.centres, pi.weights, il2)
+    for k in range(2):
+        one = rbf_moments(mb[k], Sb[k], pi.centres, pi.weights, il2)
+        for b_, o in zip(batch, one, strict=True):
+            torch.testing.assert_close(b_[k], o)
+
+
+def test_rbf_moments_gradcheck():
+    g = torch.Generator().manual_seed(5)
+    A = torch.randn(3, 3, dtype=torch.float64, generator=g)
+    S = 0.2 * A @ A.T + 0.05 * torch.eye(3, dtype=torch.float64)
+    args = [
+        torch.randn(3, dtype=torch.float64, generator=g),  # m
+        S,
+        torch.randn(6, 3, dtype=torch.float64, generator=g),  # centres
+        torch.randn(6, 2, dtype=torch.float64, generator=g),  # weights
+        torch.exp(torch.randn(3, dtype=torch.float64, generator=g)),  # 1 / l^2
+    ]
+    args = [a.requires_grad_() for a in args]
+    assert torch.autograd.gradcheck(rbf_moments, args)
 
 
 def test_rbf_saturated_is_the_saturated_gaussian(x4):

@@ -291,9 +291,11 @@ def test_batched_rollout_with_rbf_policy_equals_one_at_a_time():
         total = [torch.zeros_like(p) for p in policy.parameters()]
         for k in range(3):
             one = prop.rollout(dyn, policy, tp.Gaussian(m0[k], S0[k]), 5, aug, [0, 1, 2])
+            # batched and single products round differently (1e-16 in the policy's
+            # moments); this rollout amplifies that to about 1e-10 (measured)
             for a, b in zip(states, one, strict=True):
-                torch.testing.assert_close(a.mean[k], b.mean, rtol=1e-10, atol=1e-12)
-                torch.testing.assert_close(a.cov[k], b.cov, rtol=1e-10, atol=1e-12)
+                torch.testing.assert_close(a.mean[k], b.mean, rtol=1e-8, atol=1e-10)
+                torch.testing.assert_close(a.cov[k], b.cov, rtol=1e-8, atol=1e-10)
             Jk = sum(s.mean.sum() + s.var.sum() for s in one)
             for t, gk in zip(
                 total, torch.autograd.grad(Jk, list(policy.parameters())), strict=True

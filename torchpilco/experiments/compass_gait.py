@@ -109,8 +109,7 @@ from torchpilco.experiments import (
     write_json,
 )
 from torchpilco.policies import Policy, saturate, saturate_points
-from torchpilco.policies.rbf import draw_states, pseudo_target_weights
-from torchpilco.propagation.moment_matching import se_moments
+from torchpilco.policies.rbf import draw_states, pseudo_target_weights, rbf_moments
 from torchpilco.propagation.particles import GRADIENT_ESTIMATORS
 
 __all__ = [
@@ -608,9 +607,8 @@ class MirrorRBFPolicy(Policy):
     def predict(self, x):
         """Exact moments of the torque for a Gaussian state (mean `... x 4`, a batch vectorised)."""
         c, w, inv_l2 = self._full()
-        one = torch.ones(1, dtype=x.mean.dtype, device=x.mean.device)
-        mean, cov, cross = se_moments(x.mean, x.cov, c, w.mT, inv_l2.unsqueeze(0), one, None)
-        return saturate(Prediction(mean, cov, cross), self.max_action)
+        mean, cov, T = rbf_moments(x.mean, x.cov, c, w, inv_l2)
+        return saturate(Prediction(mean, cov, x.cov @ T), self.max_action)
 
 
 def _swing_torque_wrapper_class():

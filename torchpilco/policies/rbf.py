@@ -9,9 +9,11 @@ with ``M`` centres ``c_i`` (`M x D_in`), shared axis-aligned widths
 
 For a Gaussian state the network output is the GP predictive mean's computation
 with ``beta = w^T``, ``alpha^2 = 1`` and no ``alpha^2 - tr(iK Q)`` term (math.md
-Sec. 2, last paragraph): exact mean, covariance and ``cov[y, u']``; the lead's
-:func:`~torchpilco.propagation.moment_matching.se_moments` computes them. The
-saturation is exact as well (:mod:`~torchpilco.policies.saturation`).
+Sec. 2, last paragraph): exact mean, covariance and ``cov[y, u']``.
+:func:`rbf_moments` computes them; it is
+:func:`~torchpilco.propagation.moment_matching.se_moments` for widths shared by all
+outputs, with a tenth of its tensor operations. The saturation is exact as well
+(:mod:`~torchpilco.policies.saturation`).
 
 Counting parameters (the paper: "the weights w_i, the locations mu_i of the basis
 functions, and the diagonal elements of W, resulting in 305 parameters" for 50
@@ -37,6 +39,7 @@ swing-up this decides whether L-BFGS gets anywhere (docs: policy search).
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 
 import torch
@@ -47,9 +50,8 @@ from torchpilco.features.angles import FeatureMap
 from torchpilco.policies.base import Policy
 from torchpilco.policies.linear import _check_dims, _check_points, _check_state
 from torchpilco.policies.saturation import _saturate, _squash, as_max_action
-from torchpilco.propagation.moment_matching import se_moments
 
-__all__ = ["RBFPolicy", "draw_states", "pseudo_target_weights"]
+__all__ = ["RBFPolicy", "draw_states", "pseudo_target_weights", "rbf_moments"]
 
 
 def _sq_dist(a: Tensor, c: Tensor) -> Tensor:
@@ -121,32 +123,60 @@ def pseudo_target_weights(
     return torch.cholesky_solve(targets, torch.linalg.cholesky(K))
 
 
-def _rbf_gain(m: Tensor, S: Tensor, centres: Tensor, weights: Tensor, inv_l2: Tensor) -> Tensor:
-    """The expected Jacobian ``T = E[du'/dy]^T`` of the RBF network for ``y ~ N(m, S)``.
+def rbf_moments(
+    m: Tensor, S: Tensor, centres: Tensor, weights: Tensor, inv_l2: Tensor
+) -> tuple[Tensor, Tensor, Tensor]:
+    """Exact moments of the RBF network ``u'(y)`` for ``y ~ N(m, S)`` (math.md Sec. 2).
 
-    ``cov[y, u'] = S T`` with ``T = (S + Lambda)^-1 sum_i nu_i q_i w_i^T``
-    (math.md Sec. 2, ``nu_i = c_i - m``); a state ``x`` with ``C = cov[x, y]`` then has
-    ``cov[x, u'] = C T`` without inverting ``S``.
+    The GP predictive mean's moments with ``beta = w^T`` and ``alpha^2 = 1``, as
+    :func:`~torchpilco.propagation.moment_matching.se_moments` computes them, in a form
+    that uses what the network has and a GP's targets do not: one set of widths for
+    all outputs. Then every action pair ``(a, b)`` shares one `M x M` matrix ``Q``, and
+    in coordinates scaled by the widths (``Lambda = I``)
+
+        q_i  = |B|^-1/2 exp(-1/2 nu_i^T B^-1 nu_i),                   B = S~ + I
+        Q_ij = |2 C|^-1/2 exp(r_i + r_j + nu_i^T (I/2 - C^-1/4) nu_j),  C = S~ + I/2
+        r_i  = -1/4 |nu_i|^2 - 1/8 nu_i^T C^-1 nu_i
+
+    with ``nu_i = (c_i - m) / l`` and ``S~ = S / (l l^T)``, from one factorisation of the
+    stacked `2 x D x D` pair ``[B, C]``. The same values as ``se_moments`` (to 1e-12,
+    tested) in about a tenth of its tensor operations, which is what a policy's
+    forward and backward pass cost at these sizes. Plain autograd: differentiable with
+    respect to every argument.
 
     Args:
-        m: `... x D_in`, S: `... x D_in x D_in`, centres: `M x D_in`, weights: `M x F`,
-        inv_l2: `D_in` inverse squared widths.
+        m: `... x D_in` input mean.
+        S: `... x D_in x D_in` input covariance (symmetrised inside).
+        centres: `M x D_in` centres ``c_i``.
+        weights: `M x F` weights ``w_i``.
+        inv_l2: `D_in` inverse squared widths ``1 / l^2``.
 
     Returns:
-        `... x D_in x F`.
+        ``(mean, cov, T)``: `... x F`, `... x F x F`, and the expected Jacobian
+        ``T = E[du'/dy]^T`` `... x D_in x F`, so that ``cov[y, u'] = S T`` and a state
+        ``x`` with ``cov[x, y] = C_xy`` has ``cov[x, u'] = C_xy T``.
     """
     D = m.shape[-1]
+    eye = torch.eye(D, dtype=m.dtype, device=m.device)
     sl = inv_l2.sqrt()
-    # 1. B = sl S sl + I: (S + Lambda)^-1 = sl B^-1 sl and |S Lambda^-1 + I| = |B|
-    B = sl.unsqueeze(-1) * S * sl.unsqueeze(-2) + torch.eye(D, dtype=m.dtype, device=m.device)
-    LB = torch.linalg.cholesky(B)
-    v = (centres - m.unsqueeze(-2)) * sl  # ... x M x D
-    Bv = torch.cholesky_solve(v.mT, LB)  # ... x D x M
-    # 2. q_i = |B|^-1/2 exp(-1/2 v_i^T B^-1 v_i)
-    logdet = 2 * LB.diagonal(dim1=-2, dim2=-1).log().sum(-1, keepdim=True)
-    q = torch.exp(-0.5 * (v.mT * Bv).sum(-2) - 0.5 * logdet)  # ... x M
-    # 3. T = sl B^-1 sum_i v_i q_i w_i^T
-    return sl.unsqueeze(-1) * (Bv @ (q.unsqueeze(-1) * weights))
+    # 1. scaled coordinates, in which the widths are I
+    St = sl.unsqueeze(-1) * (0.5 * (S + S.mT)) * sl.unsqueeze(-2)
+    nu = (centres - m.unsqueeze(-2)) * sl  # ... x M x D
+    # 2. B = S~ + I and C = S~ + I/2: inverses and log-determinants from one Cholesky
+    L = torch.linalg.cholesky(torch.stack([St + eye, St + 0.5 * eye], -3))  # ... x 2 x D x D
+    logdet = 2 * L.diagonal(dim1=-2, dim2=-1).log().sum(-1)  # ... x 2
+    X = nu.unsqueeze(-3) @ torch.cholesky_inverse(L)  # ... x 2 x M x D: nu B^-1, nu C^-1
+    quad = (X * nu.unsqueeze(-3)).sum(-1)  # ... x 2 x M
+    # 3. mean = w^T q; T = diag(sl) B^-1 sum_i nu_i q_i w_i^T
+    q = torch.exp(-0.5 * quad[..., 0, :] - 0.5 * logdet[..., :1])  # ... x M
+    mean = (q.unsqueeze(-2) @ weights).squeeze(-2)
+    T = sl.unsqueeze(-1) * (X[..., 0, :, :].mT @ (q.unsqueeze(-1) * weights))
+    # 4. Q (|2C| = 2^D |C|; half of the constant in each r_i) and E[u' u'^T] = w^T Q w
+    const = -0.25 * (logdet[..., 1:] + D * math.log(2.0))
+    r = const - 0.25 * (nu * nu).sum(-1) - 0.125 * quad[..., 1, :]  # ... x M
+    Q = torch.exp(r.unsqueeze(-1) + r.unsqueeze(-2) + nu @ (0.5 * nu - 0.25 * X[..., 1, :, :]).mT)
+    cov = weights.mT @ Q @ weights - mean.unsqueeze(-1) * mean.unsqueeze(-2)
+    return mean, 0.5 * (cov + cov.mT), T
 
 
 class RBFPolicy(Policy):
@@ -319,7 +349,6 @@ class RBFPolicy(Policy):
             approximation otherwise).
         """
         _check_state(self, x, self.centres)
-        F = self.action_dim
         inv_l2 = torch.exp(-2.0 * self.log_lengthscales)
         # 1. the network's input: the state, or its moment-matched features
         if self.features is None:
@@ -327,20 +356,10 @@ class RBFPolicy(Policy):
         else:
             y = self.features.predict(x)
             m, S = y.mean, y.cov
-        # 2. exact moments of u' (se_moments: beta = w^T, alpha^2 = 1, no GP variance term)
-        w = self.basis_weights()  # once: a solve with "targets"
-        mean, cov, cross = se_moments(
-            m,
-            S,
-            self.centres,
-            w.mT,
-            inv_l2.expand(F, self.input_dim),
-            torch.ones(F, dtype=m.dtype, device=m.device),
-            None,
-        )
-        # 3. cov[x, u'] through the features by the expected Jacobian
-        if self.features is not None:
-            cross = y.cross_cov @ _rbf_gain(m, S, self.centres, w, inv_l2)
+        # 2. exact moments of u' and the expected Jacobian T
+        mean, cov, T = rbf_moments(m, S, self.centres, self.basis_weights(), inv_l2)
+        # 3. cov[x, u'] = S T, or cov[x, y] T through the features
+        cross = S @ T if self.features is None else y.cross_cov @ T
         pre = Prediction(mean, cov, cross)
         # 4. the saturation
         return pre if self.max_action is None else _saturate(pre, self.max_action)
