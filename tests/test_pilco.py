@@ -16,7 +16,14 @@ import torchpilco as tp
 from torchpilco.costs import SaturatingCost
 from torchpilco.features.augmentation import AngleAugmentation
 from torchpilco.logging import rerun as tprr
-from torchpilco.pilco import CHECKPOINT_FILE, PILCO, OptimizationCrash, PILCOConfig
+from torchpilco.pilco import (
+    CHECKPOINT_FILE,
+    PILCO,
+    Episode,
+    OptimizationCrash,
+    PILCOConfig,
+    trial_score,
+)
 from torchpilco.policies import LinearPolicy
 
 
@@ -325,6 +332,67 @@ def test_fixed_horizon_by_default_and_bad_curricula_rejected():
         make_learner(horizon_increment=-1)
     with pytest.raises(ValueError, match="initial_horizon"):
         make_learner(initial_horizon=0)
+
+
+def test_trial_score_costs_an_early_end_as_staying_there():
+    costs = torch.tensor([0.5, 0.2, 0.9])
+    ep = Episode(torch.zeros(3, 1), torch.zeros(2, 1), costs, random=False, seed=0)
+    assert trial_score(ep, 2) == pytest.approx(1.6 / 3)  # the whole horizon
+    assert trial_score(ep, 5) == pytest.approx((1.6 + 3 * 0.9) / 6)  # fell after 2 of 5
+    assert trial_score(ep, 5, termination_cost=1.0) == pytest.approx((1.6 + 3) / 6)
+    with pytest.raises(ValueError, match="termination_cost"):
+        make_learner(termination_cost=math.nan)
+
+
+def _track_starts(learner):
+    """Record the policy parameters each optimisation starts from and ends with."""
+    starts, ends = [], []
+    optimize = learner.optimize_policy
+
+    def wrapped():
+        starts.append([p.detach().clone() for p in learner.policy.parameters()])
+        out = optimize()
+        ends.append([p.detach().clone() for p in learner.policy.parameters()])
+        return out
+
+    learner.optimize_policy = wrapped
+    return starts, ends
+
+
+def test_warm_start_from_the_best_trial(tmp_path):
+    learner = make_learner(warm_start="best_trial", **_QUICK)
+    starts, ends = _track_starts(learner)
+    learner.learn(2, checkpoint_dir=tmp_path)
+    scores = [r["trial_score"] for r in learner.records]
+    for r, ep in zip(learner.records, learner.episodes[1:], strict=True):
+        assert r["trial_score"] == pytest.approx(trial_score(ep, 8))
+    best = int(np.argmin(scores))
+    assert learner.best_trial["iteration"] == best + 1
+    assert learner.best_trial["score"] == pytest.approx(scores[best])
+    for a, b in zip(learner.best_trial["params"], ends[best], strict=True):
+        torch.testing.assert_close(a, b)
+    assert [r["warm_start_iteration"] for r in learner.records][0] == 0
+    # make iteration 1's policy the best: iteration 3 starts from it, not from the last
+    learner.best_trial = {"iteration": 1, "score": -1.0, "params": ends[0]}
+    learner.learn(3)
+    assert learner.records[2]["warm_start_iteration"] == 1
+    for a, b in zip(starts[2], ends[0], strict=True):
+        torch.testing.assert_close(a, b)
+    assert not all(torch.equal(a, b) for a, b in zip(starts[2], ends[1], strict=True))
+    # the checkpoint keeps the best trial
+    resumed = make_learner(warm_start="best_trial", **_QUICK).resume(tmp_path)
+    assert resumed.best_trial["iteration"] == best + 1
+
+
+def test_warm_start_from_the_last_policy_by_default():
+    learner = make_learner(**_QUICK)
+    starts, ends = _track_starts(learner)
+    learner.learn(2)
+    assert [r["warm_start_iteration"] for r in learner.records] == [0, 1]
+    for a, b in zip(starts[1], ends[0], strict=True):
+        torch.testing.assert_close(a, b)
+    with pytest.raises(ValueError, match="warm_start"):
+        make_learner(warm_start="best")
 
 
 # -- crashes ---------------------------------------------------------------------------------

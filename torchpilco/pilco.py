@@ -72,7 +72,7 @@ from torchpilco.models.gp_dynamics import FitConfig, GPDynamicsModel, absolute_t
 from torchpilco.propagation.base import Augmentation, Propagator
 from torchpilco.propagation.particles import ParticleSampling
 
-__all__ = ["PILCO", "PILCOConfig", "Episode", "OptimizationCrash", "CHECKPOINT_FILE"]
+__all__ = ["PILCO", "PILCOConfig", "Episode", "OptimizationCrash", "CHECKPOINT_FILE", "trial_score"]
 
 logger = logging.getLogger(__name__)
 
@@ -119,6 +119,18 @@ class PILCOConfig:
             whole current horizon (no fall, no other termination), up to the
             learner's ``horizon`` (0: a fixed horizon). A curriculum: a policy that
             already survives ``T`` steps is asked to go on for longer.
+        warm_start: the policy each optimisation starts from. ``"last"``: the policy
+            of the last trial (PILCO). ``"best_trial"``: the policy whose trial so far
+            incurred the lowest cost per step (:func:`trial_score`: a trial that ended
+            early, a fall, pays ``termination_cost`` for every step left of its
+            horizon). A search that found a good policy and then lost it starts from
+            it again, with the failed trials' data in the model. Trials of a horizon
+            that grows are compared per step. The record's ``warm_start_iteration``
+            names the iteration it started from, ``trial_score`` the trial's score.
+        termination_cost: the cost per step after a trial ended early, for ranking
+            trials (``warm_start="best_trial"``); None: its final state's cost, as if
+            that state were absorbing. A task whose termination is a failure sets the
+            cost's maximum (1 for a saturating cost).
         restarts: extra optimisations from perturbed parameters (the best is kept).
         restart_noise: standard deviation of the (absolute) Gaussian perturbation of
             every policy parameter for a restart.
@@ -159,6 +171,8 @@ class PILCOConfig:
     exploration: float = 0.0
     initial_horizon: int | None = None
     horizon_increment: int = 0
+    warm_start: str = "last"
+    termination_cost: float | None = None
     restarts: int = 0
     restart_noise: float = 0.1
     crash_retries: int = 2
@@ -175,6 +189,8 @@ class PILCOConfig:
             raise ValueError(f"optimizer must be 'lbfgs' or 'adam', got {self.optimizer!r}")
         if self.keep not in ("best", "last"):
             raise ValueError(f"keep must be 'best' or 'last', got {self.keep!r}")
+        if self.warm_start not in ("last", "best_trial"):
+            raise ValueError(f"warm_start must be 'last' or 'best_trial', got {self.warm_start!r}")
         if self.dt is not None and not (self.dt > 0 and math.isfinite(self.dt)):
             raise ValueError(f"dt must be positive, got {self.dt}")
         if self.initial_rollouts < 1:
@@ -183,6 +199,8 @@ class PILCOConfig:
             raise ValueError(
                 f"initial_rollout_steps must be positive, got {self.initial_rollout_steps}"
             )
+        if self.termination_cost is not None and not math.isfinite(self.termination_cost):
+            raise ValueError(f"termination_cost must be finite, got {self.termination_cost}")
         if not math.isfinite(self.exploration):
             raise ValueError(f"exploration must be finite, got {self.exploration}")
         if self.initial_horizon is not None and self.initial_horizon < 1:
@@ -244,6 +262,28 @@ class Episode:
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
+
+
+def trial_score(episode: Episode, horizon: int, termination_cost: float | None = None) -> float:
+    """A trial's cost per step over its horizon, an early end costed as staying there.
+
+    ``(sum_t c(x_t) + (T - T_ep) c_end) / (T + 1)``: a trial that ended after
+    ``T_ep < T`` steps (a fall, or another termination) pays ``c_end`` for every step
+    left, by default its final state's cost ``c(x_T_ep)``, as if that state were
+    absorbing. What ``warm_start="best_trial"`` ranks trials by.
+
+    Args:
+        episode: the trial (``costs`` `T_ep + 1`).
+        horizon: ``T``, the steps it was run for.
+        termination_cost: ``c_end``; None: the final state's cost.
+
+    Returns:
+        The score (lower is better).
+    """
+    c = episode.costs
+    missing = max(0, horizon - episode.num_steps)
+    end = float(c[-1]) if termination_cost is None else float(termination_cost)
+    return float((c.sum() + missing * end) / (c.numel() + missing))
 
 
 def _policy_params(policy: nn.Module) -> list[Tensor]:
@@ -412,6 +452,8 @@ class PILCO:
         self.model: GPDynamicsModel | None = None
         self.optimizer: torch.optim.Optimizer | None = None
         self.iteration = 0
+        # the policy of the lowest-scoring trial (warm_start="best_trial")
+        self.best_trial: dict[str, Any] | None = None
 
     # -- construction helpers ----------------------------------------------------------
     def _aug_dim(self) -> int:
@@ -836,7 +878,12 @@ class PILCO:
         t_fit = time.perf_counter()
         self.fit_model()
         fit_seconds = time.perf_counter() - t_fit
-        # 2. policy
+        # 2. policy, from the last one or from the best trial's
+        params = _policy_params(self.policy)
+        start = self.iteration
+        if self.config.warm_start == "best_trial" and self.best_trial is not None:
+            _restore(params, self.best_trial["params"])
+            start = self.best_trial["iteration"]
         opt = self.optimize_policy()
         # 3. prediction under the policy that will be applied (before the trial)
         pred = self._prediction_arrays()
@@ -844,6 +891,9 @@ class PILCO:
         ep = self.rollout(self.horizon)
         self.episodes.append(ep)
         incurred = ep.costs
+        score = trial_score(ep, self.horizon, self.config.termination_cost)
+        if self.best_trial is None or score < self.best_trial["score"]:
+            self.best_trial = {"iteration": k, "score": score, "params": _snapshot(params)}
         record = {
             "iteration": k,
             "horizon": self.horizon,
@@ -860,6 +910,8 @@ class PILCO:
             "crashes": opt["crashes"],
             "rejected": opt["rejected"],
             "stalled": opt["stalled"],
+            "warm_start_iteration": start,
+            "trial_score": score,
             "message": opt["message"] or pred["message"],
             "fit_seconds": fit_seconds,
             "optimize_seconds": opt["seconds"],
@@ -1042,6 +1094,7 @@ class PILCO:
             "policy": self.policy.state_dict(),
             "model": None if self.model is None else self.model.state_dict(),
             "optimizer": None if self.optimizer is None else self.optimizer.state_dict(),
+            "best_trial": self.best_trial,
             "rng": self.rng.bit_generator.state,
             "torch_rng": torch.get_rng_state(),
             "numpy_rng": {
@@ -1094,6 +1147,7 @@ class PILCO:
         self.episodes = [Episode(**e) for e in state["episodes"]]
         self.records = list(state["records"])
         self.policy.load_state_dict(state["policy"])
+        self.best_trial = state.get("best_trial")  # none before warm_start existed
         if state["model"] is not None:
             m = state["model"]
             self.model = GPDynamicsModel(

@@ -227,6 +227,10 @@ class CompassGaitConfig:
         exploration: ``b`` of the objective ``E[c] + b std[c]`` per step
             (``PILCOConfig.exploration``; ``b < 0`` rewards uncertainty, 0 the paper's
             expected cost).
+        warm_start: the policy each optimisation starts from: ``"last"`` or
+            ``"best_trial"`` (the policy of the lowest-scoring trial so far, a fall
+            costing 1 for every step left of the horizon, as in
+            :func:`trajectory_cost`; :class:`~torchpilco.PILCOConfig`).
         restarts: optimisation restarts per iteration (from the optimised policy with every
             parameter perturbed by ``N(0, restart_noise^2)``; the best is kept).
         restart_noise: see ``restarts``.
@@ -296,6 +300,7 @@ class CompassGaitConfig:
     policy_iterations: int = 50
     policy_max_evals: int = 60
     exploration: float = 0.0
+    warm_start: str = "last"
     restarts: int = 0
     restart_noise: float = 0.3
     fit_max_iter: int = 60
@@ -887,6 +892,8 @@ def make_learner(config: CompassGaitConfig):
         horizon_increment=cfg.steps(cfg.horizon_increment_seconds),
         policy_iterations=cfg.policy_iterations,
         policy_max_evals=cfg.policy_max_evals,
+        warm_start=cfg.warm_start,
+        termination_cost=1.0,  # a fall: lying on the ground (trajectory_cost)
         restarts=cfg.restarts,
         restart_noise=cfg.restart_noise,
         fit=FitConfig(max_iter=cfg.fit_max_iter),
