@@ -12,7 +12,7 @@ with ``beta = w^T``, ``alpha^2 = 1`` and no ``alpha^2 - tr(iK Q)`` term (math.md
 Sec. 2, last paragraph): exact mean, covariance and ``cov[y, u']``.
 :func:`rbf_moments` computes them; it is
 :func:`~torchpilco.propagation.moment_matching.se_moments` for widths shared by all
-outputs, with a tenth of its tensor operations. The saturation is exact as well
+outputs, with about half its tensor operations. The saturation is exact as well
 (:mod:`~torchpilco.policies.saturation`).
 
 Counting parameters (the paper: "the weights w_i, the locations mu_i of the basis
@@ -140,9 +140,9 @@ def rbf_moments(
 
     with ``nu_i = (c_i - m) / l`` and ``S~ = S / (l l^T)``, from one factorisation of the
     stacked `2 x D x D` pair ``[B, C]``. The same values as ``se_moments`` (to 1e-12,
-    tested) in about a tenth of its tensor operations, which is what a policy's
-    forward and backward pass cost at these sizes. Plain autograd: differentiable with
-    respect to every argument.
+    tested) with about half its tensor operations, which are what a policy's forward
+    and backward pass cost at these sizes. Plain autograd: differentiable with respect
+    to every argument.
 
     Args:
         m: `... x D_in` input mean.
