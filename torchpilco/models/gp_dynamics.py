@@ -150,6 +150,7 @@ class GPDynamicsModel(nn.Module):
     feature_mask: Tensor
     train_inputs: Tensor
     train_targets: Tensor
+    _carry: Tensor | None
 
     def __init__(
         self,
@@ -165,6 +166,12 @@ class GPDynamicsModel(nn.Module):
         self.input_dim = D
         self.output_dim = E
         self.absolute_targets = absolute_target_indices(absolute_targets, E)
+        # K's diagonal, built once (read at every step of a rollout); not in state_dict
+        carry = None
+        if self.absolute_targets:
+            carry = torch.ones(E, dtype=train_targets.dtype, device=train_targets.device)
+            carry[list(self.absolute_targets)] = 0.0
+        self.register_buffer("_carry", carry, persistent=False)
         mask = self._feature_mask(features, E, D, train_inputs.device)
         self.register_buffer("feature_mask", mask)
         self.register_buffer("train_inputs", train_inputs)
@@ -215,11 +222,7 @@ class GPDynamicsModel(nn.Module):
     def carry(self) -> Tensor | None:
         """`E` diagonal of ``K`` in ``x_{t+1} = K x_t + Delta``: 0 for an absolute target, 1
         for a difference; None when every target is a difference (``K = I``)."""
-        if not self.absolute_targets:
-            return None
-        k = torch.ones(self.output_dim, dtype=self.dtype, device=self.device)
-        k[list(self.absolute_targets)] = 0.0
-        return k
+        return self._carry
 
     # -- hyper-parameters -----------------------------------------------------------------
     @property
