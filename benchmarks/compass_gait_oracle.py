@@ -44,7 +44,6 @@ import torch
 from torch import Tensor
 
 from torchpilco.cli import build_config
-from torchpilco.distributions import Gaussian
 from torchpilco.experiments import compass_gait as cg
 from torchpilco.experiments import write_json
 from walkers.compass_gait import CompassGaitParams
@@ -528,8 +527,9 @@ def main(argv=None) -> None:
         "--objective-var",
         type=float,
         default=None,
-        help="variance of p(x_0) in the objective only (default: initial_var); "
-        "the test keeps the config's",
+        help="variance of p(x_0) in the objective only (default: initial_var; the same as "
+        "--set search_initial_var=V, for the single search and the loop); the trials and "
+        "the test keep initial_var",
     )
     ap.add_argument(
         "--init",
@@ -584,6 +584,8 @@ def main(argv=None) -> None:
     torch.set_num_threads(1)
     over = dict(s.split("=", 1) for s in args.set)
     base = build_config(cg.CompassGaitConfig, over)
+    if args.objective_var is not None:
+        base = dataclasses.replace(base, search_initial_var=args.objective_var)
     horizons = [float(h) for h in args.horizon.split(",")]
     if base.guard_feature and not args.loop:
         raise SystemExit("guard_feature is an input of the GP: use it with --loop")
@@ -624,9 +626,6 @@ def main(argv=None) -> None:
             continue
         learner = cg.make_learner(cfg)
         learner.model = TrueCompassGait(learner.env.unwrapped.params, cfg.dt)
-        if args.objective_var is not None:
-            x0 = learner.initial_state
-            learner.initial_state = Gaussian(x0.mean, args.objective_var * torch.eye(4))
         t0 = time.perf_counter()
         if args.init == "imitate":
             rmse = imitate_reference(learner, cfg)

@@ -239,6 +239,7 @@ def test_parse_seeds_and_bad_config():
         ("particle_gradient", "pathwise"),
         ("initial_horizon_seconds", -1.0),
         ("horizon_increment_seconds", 0.04),
+        ("search_initial_var", -1e-3),
     ):
         with pytest.raises(ValueError, match=field):
             CompassGaitConfig(**{field: value}).validate()
@@ -275,6 +276,42 @@ def test_growing_horizon_and_exploration_settings_reach_the_learner():
     assert fixed.horizon == fixed.max_horizon == 50 and fixed.config.horizon_increment == 0
     assert fixed.config.exploration == 0.0
     assert cg.make_learner(CompassGaitConfig(exploration=-0.2)).config.exploration == -0.2
+
+
+def test_search_initial_var_widens_only_the_objectives_start():
+    """``search_initial_var`` is ``p(x_0)``'s variance in the search's objective; the
+    env's starts (random rollouts, trials, the success test) keep ``initial_var``."""
+    for velocity_term in ("soft_or", "hip_speed"):
+        base = CompassGaitConfig(velocity_term=velocity_term)
+        wide = dataclasses.replace(base, search_initial_var=1e-3)
+        a, b = cg.make_learner(base), cg.make_learner(wide)
+        torch.testing.assert_close(b.initial_state.mean, a.initial_state.mean)
+        # every entry of the start scales with the variance, v_hip's included
+        torch.testing.assert_close(b.initial_state.cov, 10.0 * a.initial_state.cov)
+        np.testing.assert_array_equal(b.env.unwrapped.initial_cov, 1e-4 * np.eye(4))
+    assert cg.make_learner(CompassGaitConfig(search_initial_var=0.0)).initial_state.cov[
+        0, 0
+    ].item() == pytest.approx(1e-4)
+    # search_components: K narrow Gaussians at means drawn from the wide one
+    cfg = CompassGaitConfig(velocity_term="hip_speed", search_initial_var=1e-3, search_components=3)
+    mix = cg.make_learner(cfg).initial_state
+    assert mix.mean.shape == (3, 5) and mix.cov.shape == (3, 5, 5)
+    for k in range(3):
+        at = dataclasses.replace(cfg, initial_mean=tuple(mix.mean[k, :4].tolist()))
+        one = cg.initial_state(at)  # v_hip's moments at that component's mean
+        torch.testing.assert_close(mix.mean[k], one.mean)
+        torch.testing.assert_close(mix.cov[k], one.cov)
+    torch.testing.assert_close(cg.search_state(cfg).mean, mix.mean)  # drawn once, seeded
+    many = cg.search_state(dataclasses.replace(cfg, velocity_term="soft_or", search_components=400))
+    spread = many.mean.var(0)
+    assert ((spread / 1e-3 - 1).abs() < 0.25).all()  # 400 draws: about 7% standard error
+    for bad in (dict(search_components=-1), dict(search_components=2)):
+        with pytest.raises(ValueError, match="search_components"):
+            CompassGaitConfig(**bad).validate()
+    with pytest.raises(ValueError, match="search_components"):
+        CompassGaitConfig(
+            propagator="particles", search_initial_var=1e-3, search_components=2
+        ).validate()
 
 
 def test_toe_off_impulse_speeds_up_the_hand_made_walk():

@@ -395,6 +395,47 @@ def test_warm_start_from_the_last_policy_by_default():
         make_learner(warm_start="best")
 
 
+def test_start_states_join_p_x0_in_the_objective_only(tmp_path):
+    """``start_states``: the objective starts from p(x_0) and the best trial's states at
+    evenly spaced steps (``N(x_t, start_state_var I)``); the recorded prediction, the
+    trials and the restarts keep p(x_0)."""
+    learner = make_learner(start_states=3, start_state_var=2e-3, **_QUICK)
+    assert learner.search_state()[0] is learner.initial_state  # no trial yet
+    learner.learn(2, checkpoint_dir=tmp_path)
+    best = learner.best_trial
+    ep = learner.episodes[best["episode"]]
+    assert best["episode"] == best["iteration"]  # one random rollout before the trials
+    start, steps = learner.search_state()
+    assert steps == [2, 4, 6]  # round(k 8 / 4)
+    assert start.mean.shape == (4, 1) and start.cov.shape == (4, 1, 1)
+    torch.testing.assert_close(start.mean[0], learner.initial_state.mean)
+    torch.testing.assert_close(start.mean[1:], ep.states[steps])
+    torch.testing.assert_close(start.cov[1:], torch.full((3, 1, 1), 2e-3, dtype=torch.float64))
+    # the objective is the mixture's; the prediction of p(x_0) alone is another number
+    with torch.no_grad():
+        _, mix_mean, _ = learner.predict(initial_state=start)
+        _, alone, _ = learner.predict()
+        assert learner.objective().item() == pytest.approx(mix_mean.mean().item(), rel=1e-12)
+    assert abs(mix_mean.mean().item() - alone.mean().item()) > 1e-6
+    rec = learner.records[1]
+    assert rec["search_start_iteration"] == 1 and len(rec["search_start_steps"]) == 3
+    assert learner.records[0]["search_start_steps"] == []
+    # the checkpoint keeps which trial it was
+    resumed = make_learner(start_states=3, start_state_var=2e-3, **_QUICK).resume(tmp_path)
+    torch.testing.assert_close(resumed.search_state()[0].mean, start.mean)
+    # a short best trial gives fewer, distinct steps
+    learner.episodes[best["episode"]] = Episode(
+        ep.states[:3], ep.actions[:2], ep.costs[:3], random=False, seed=0
+    )
+    assert learner.search_state()[1] == [1, 2]
+    assert make_learner(**_QUICK).search_state()[1] == []  # off by default
+    for bad in (dict(start_states=-1), dict(start_state_var=0.0)):
+        with pytest.raises(ValueError, match=next(iter(bad))):
+            make_learner(**bad)
+    with pytest.raises(ValueError, match="start_states"):
+        make_learner(tp.ParticleSampling(num_particles=10), start_states=2)
+
+
 # -- crashes ---------------------------------------------------------------------------------
 class Flaky(tp.MomentMatching):
     """Moment matching that breaks down from the ``fail_at``-th rollout on (``once``: only then)."""

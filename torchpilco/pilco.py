@@ -131,6 +131,16 @@ class PILCOConfig:
             trials (``warm_start="best_trial"``); None: its final state's cost, as if
             that state were absorbing. A task whose termination is a failure sets the
             cost's maximum (1 for a saturating cost).
+        start_states: states of the best trial so far (:func:`trial_score`) that join
+            ``p(x_0)`` in the policy search's objective: the objective's start is the
+            equal-weight mixture of ``p(x_0)`` and Gaussians at ``start_states`` states
+            of that trial, evenly spaced in time, each with covariance
+            ``start_state_var * I`` (0: ``p(x_0)`` alone, PILCO). A policy that must go
+            on from the states of its best trial, not only from the start, is asked
+            for what a periodic task (a gait) needs beyond the horizon. The predicted
+            cost recorded before each trial stays that of ``p(x_0)``. Gaussian
+            propagators only (the mixture is propagated component by component).
+        start_state_var: see ``start_states``.
         restarts: extra optimisations from perturbed parameters (the best is kept).
         restart_noise: standard deviation of the (absolute) Gaussian perturbation of
             every policy parameter for a restart.
@@ -173,6 +183,8 @@ class PILCOConfig:
     horizon_increment: int = 0
     warm_start: str = "last"
     termination_cost: float | None = None
+    start_states: int = 0
+    start_state_var: float = 1e-3
     restarts: int = 0
     restart_noise: float = 0.1
     crash_retries: int = 2
@@ -215,6 +227,10 @@ class PILCOConfig:
             raise ValueError(f"policy_max_evals must be positive, got {self.policy_max_evals}")
         if self.restarts < 0:
             raise ValueError(f"restarts must be non-negative, got {self.restarts}")
+        if self.start_states < 0:
+            raise ValueError(f"start_states must be non-negative, got {self.start_states}")
+        if not (self.start_state_var > 0 and math.isfinite(self.start_state_var)):
+            raise ValueError(f"start_state_var must be positive, got {self.start_state_var}")
         if self.crash_retries < 0:
             raise ValueError(f"crash_retries must be non-negative, got {self.crash_retries}")
         if self.stall_restarts < 0:
@@ -410,6 +426,11 @@ class PILCO:
                 f"initial_state is {initial_state.dim}-dimensional but observations are "
                 f"{self.state_dim}-dimensional"
             )
+        if self.config.start_states and isinstance(propagator, ParticleSampling):
+            raise ValueError(
+                "start_states > 0 needs a Gaussian propagator (the objective's start is a "
+                "mixture of Gaussians)"
+            )
         if augment is not None and not isinstance(augment, Augmentation):
             raise TypeError("augment must implement __call__(Gaussian) and points(Tensor)")
         if (
@@ -582,8 +603,14 @@ class PILCO:
         return self.model
 
     # -- the objective ------------------------------------------------------------------
-    def predict(self, policy: nn.Module | None = None) -> tuple[list[Gaussian], Tensor, Tensor]:
+    def predict(
+        self, policy: nn.Module | None = None, initial_state: Gaussian | None = None
+    ) -> tuple[list[Gaussian], Tensor, Tensor]:
         """Predicted states and expected costs under the model (differentiable).
+
+        Args:
+            policy: the policy (default: the learner's).
+            initial_state: the start (default: ``p(x_0)``, :attr:`initial_state`).
 
         Returns:
             ``(states, cost_mean, cost_var)``: the ``T + 1`` state distributions and
@@ -595,7 +622,7 @@ class PILCO:
         states = self.propagator.rollout(
             self.model,
             policy,  # type: ignore[arg-type]
-            self.initial_state,
+            self.initial_state if initial_state is None else initial_state,
             self.horizon,
             self.augment,
             self.policy_dims,
@@ -618,10 +645,40 @@ class PILCO:
             mean = mix
         return states, mean, var
 
+    def search_state(self) -> tuple[Gaussian, list[int]]:
+        """The start of the policy search's objective (``config.start_states``).
+
+        Returns:
+            ``(p, steps)``: ``p(x_0)`` alone and ``[]`` (``start_states = 0``, or no
+            trial yet); else the equal-weight mixture (mean `(1+K) x D`) of ``p(x_0)``
+            and ``N(x_t, start_state_var I)`` at the best trial's steps ``t`` in
+            ``steps`` (``K`` of them: ``round(k T_ep / (start_states + 1))``, ``k = 1 ..
+            start_states``, without repeats or ``t = 0``).
+        """
+        K = self.config.start_states
+        if not K or self.best_trial is None:
+            return self.initial_state, []
+        # 1. the best trial (checkpoints from before the option: the last trial)
+        ep = self.episodes[int(self.best_trial.get("episode", -1))]
+        T_ep = ep.num_steps
+        steps = sorted({round(k * T_ep / (K + 1)) for k in range(1, K + 1)} - {0})
+        if not steps:
+            return self.initial_state, []
+        # 2. its states, each with the same isotropic spread, beside p(x_0)
+        x0 = self.initial_state
+        D = self.state_dim
+        means = ep.states[steps].to(self.dtype)
+        eye = torch.eye(D, dtype=self.dtype)
+        covs = (self.config.start_state_var * eye).expand(len(steps), D, D)
+        m0 = x0.mean if x0.mean.dim() == 2 else x0.mean[None]
+        S0 = x0.cov if x0.cov.dim() == 3 else x0.cov[None]
+        return Gaussian(torch.cat([m0, means]), torch.cat([S0, covs])), steps
+
     def objective(self) -> Tensor:
         """``J(theta) / (T+1)``: the predicted expected cost per time step (a scalar),
-        with ``config.exploration`` times the cost's standard deviation added per step."""
-        _, mean, var = self.predict()
+        with ``config.exploration`` times the cost's standard deviation added per step,
+        from :meth:`search_state` (``p(x_0)`` unless ``config.start_states``)."""
+        _, mean, var = self.predict(initial_state=self.search_state()[0])
         b = self.config.exploration
         if not b:
             return mean.mean()
@@ -884,6 +941,8 @@ class PILCO:
         if self.config.warm_start == "best_trial" and self.best_trial is not None:
             _restore(params, self.best_trial["params"])
             start = self.best_trial["iteration"]
+        search_steps = self.search_state()[1]
+        search_from = self.best_trial["iteration"] if search_steps else None  # type: ignore[index]
         opt = self.optimize_policy()
         # 3. prediction under the policy that will be applied (before the trial)
         pred = self._prediction_arrays()
@@ -893,7 +952,12 @@ class PILCO:
         incurred = ep.costs
         score = trial_score(ep, self.horizon, self.config.termination_cost)
         if self.best_trial is None or score < self.best_trial["score"]:
-            self.best_trial = {"iteration": k, "score": score, "params": _snapshot(params)}
+            self.best_trial = {
+                "iteration": k,
+                "episode": len(self.episodes) - 1,
+                "score": score,
+                "params": _snapshot(params),
+            }
         record = {
             "iteration": k,
             "horizon": self.horizon,
@@ -911,6 +975,9 @@ class PILCO:
             "rejected": opt["rejected"],
             "stalled": opt["stalled"],
             "warm_start_iteration": start,
+            # the best trial's steps whose states joined p(x_0) in the objective
+            "search_start_steps": search_steps,
+            "search_start_iteration": search_from,
             "trial_score": score,
             "message": opt["message"] or pred["message"],
             "fit_seconds": fit_seconds,

@@ -120,6 +120,7 @@ __all__ = [
     "MirrorRBFPolicy",
     "evaluate_policy",
     "initial_state",
+    "search_state",
     "make_cost",
     "make_env",
     "make_learner",
@@ -185,6 +186,16 @@ class CompassGaitConfig:
         initial_mean: ``mu_0`` in the env's coordinates (left leg in stance, where both
             coordinate systems agree).
         initial_var: ``Sigma_0 = initial_var * I``.
+        search_initial_var: the variance of ``p(x_0)`` in the policy search's objective
+            only (0: ``initial_var``); the env's starts, the random rollouts and the
+            success test keep ``initial_var``. A wider start asks the search for a
+            policy whose walk survives the spread, not only the one trial it has seen.
+        search_components: with ``search_initial_var``: 0, the objective starts from the
+            one Gaussian ``N(mu_0, search_initial_var I)``; ``K > 0``, from the
+            equal-weight mixture of ``K`` narrow Gaussians ``N(m_k, initial_var I)``
+            whose means ``m_k`` are drawn once (seeded by ``seed``) from that wide one:
+            the same spread of starts, but each component's moment matching stays as
+            sharp as the test start's (see :func:`search_state`).
         num_basis: RBF bases of the policy.
         policy: ``"rbf"`` (:class:`~torchpilco.policies.RBFPolicy`, the paper's network),
             ``"mirror_rbf"`` (:class:`MirrorRBFPolicy`, the same controller for either
@@ -231,6 +242,12 @@ class CompassGaitConfig:
             ``"best_trial"`` (the policy of the lowest-scoring trial so far, a fall
             costing 1 for every step left of the horizon, as in
             :func:`trajectory_cost`; :class:`~torchpilco.PILCOConfig`).
+        start_states: states of the best trial so far (a fall costing 1 for every step
+            left, as for ``warm_start``) that join ``p(x_0)`` in the search's objective,
+            each as ``N(x_t, start_state_var I)`` (``PILCOConfig.start_states``;
+            moment matching and linearisation only). A policy must then walk on from
+            the states of its best walk, not only from the start.
+        start_state_var: see ``start_states``.
         restarts: optimisation restarts per iteration (from the optimised policy with every
             parameter perturbed by ``N(0, restart_noise^2)``; the best is kept).
         restart_noise: see ``restarts``.
@@ -284,6 +301,8 @@ class CompassGaitConfig:
     initial_random_seconds: float = 1.0
     initial_mean: tuple[float, ...] = INITIAL_MEAN
     initial_var: float = 1e-4
+    search_initial_var: float = 0.0
+    search_components: int = 0
     num_basis: int = 50
     policy: str = "auto"
     policy_parametrization: str = "weights"
@@ -301,6 +320,8 @@ class CompassGaitConfig:
     policy_max_evals: int = 60
     exploration: float = 0.0
     warm_start: str = "last"
+    start_states: int = 0
+    start_state_var: float = 1e-3
     restarts: int = 0
     restart_noise: float = 0.3
     fit_max_iter: int = 60
@@ -372,6 +393,7 @@ class CompassGaitConfig:
             "horizon_seconds",
             "initial_random_seconds",
             "initial_var",
+            "start_state_var",
             "height_width",
             "velocity_window",
             "velocity_width",
@@ -385,7 +407,7 @@ class CompassGaitConfig:
         for name in ("iterations", "initial_random_rollouts", "num_basis", "test_starts"):
             if not getattr(self, name) >= 1:
                 raise ValueError(f"{name} must be at least 1, got {getattr(self, name)!r}")
-        for name in ("initial_horizon_seconds", "horizon_increment_seconds"):
+        for name in ("initial_horizon_seconds", "horizon_increment_seconds", "search_initial_var"):
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
                 raise ValueError(f"{name} must be a non-negative number, got {value!r}")
@@ -400,6 +422,25 @@ class CompassGaitConfig:
             raise ValueError(
                 f"success_min must be in [1, test_starts={self.test_starts}], "
                 f"got {self.success_min}"
+            )
+        if self.search_components < 0:
+            raise ValueError(
+                f"search_components must be non-negative, got {self.search_components}"
+            )
+        if self.search_components and not self.search_initial_var:
+            raise ValueError(
+                "search_components needs search_initial_var > 0 (the spread of the means)"
+            )
+        if self.search_components and self.propagator == "particles":
+            raise ValueError(
+                "search_components > 0 needs propagator 'moment_matching' or 'linearization' "
+                "(for particles, search_initial_var alone spreads the starts)"
+            )
+        if self.start_states < 0:
+            raise ValueError(f"start_states must be non-negative, got {self.start_states}")
+        if self.start_states and self.propagator == "particles":
+            raise ValueError(
+                "start_states > 0 needs propagator 'moment_matching' or 'linearization'"
             )
         if self.workers < 1:
             raise ValueError(f"workers must be at least 1, got {self.workers}")
@@ -873,7 +914,7 @@ def make_learner(config: CompassGaitConfig):
     cfg.validate()
     dtype = torch.float64
     env = make_env(cfg)
-    x0 = initial_state(cfg, env.params)
+    x0 = search_state(cfg, env.params)
     prop = _make_propagator(cfg)
     pcfg = PILCOConfig(
         seed=cfg.seed,
@@ -893,6 +934,8 @@ def make_learner(config: CompassGaitConfig):
         policy_iterations=cfg.policy_iterations,
         policy_max_evals=cfg.policy_max_evals,
         warm_start=cfg.warm_start,
+        start_states=cfg.start_states,
+        start_state_var=cfg.start_state_var,
         termination_cost=1.0,  # a fall: lying on the ground (trajectory_cost)
         restarts=cfg.restarts,
         restart_noise=cfg.restart_noise,
@@ -919,6 +962,35 @@ def make_learner(config: CompassGaitConfig):
         features=[0, 1, 2, 3, 5] if hip else None,
         absolute_targets=[4] if hip else (),
     )
+
+
+def search_state(config: CompassGaitConfig, params=None):
+    """``p(x_0)`` of the policy search's objective (``search_initial_var``).
+
+    Args:
+        config: the configuration.
+        params: the walker's parameters (default: those of :func:`make_env`).
+
+    Returns:
+        :func:`initial_state` without ``search_initial_var``; with it and
+        ``search_components = 0``, the same with ``initial_var = search_initial_var``;
+        with ``K = search_components``, a mixture (mean `K x D`): component ``k`` is
+        :func:`initial_state` at the mean ``m_k ~ N(mu_0, search_initial_var I)``
+        (drawn with ``numpy.random.default_rng(seed)``) with ``initial_var``.
+    """
+    wide = config.search_initial_var
+    if not wide:
+        return initial_state(config, params)
+    if not config.search_components:
+        return initial_state(dataclasses.replace(config, initial_var=wide), params)
+    rng = np.random.default_rng(config.seed)
+    mu = np.asarray(config.initial_mean, dtype=np.float64)
+    means = rng.multivariate_normal(mu, wide * np.eye(4), size=config.search_components)
+    parts = [
+        initial_state(dataclasses.replace(config, initial_mean=tuple(map(float, m))), params)
+        for m in means
+    ]
+    return Gaussian(torch.stack([p.mean for p in parts]), torch.stack([p.cov for p in parts]))
 
 
 def initial_state(config: CompassGaitConfig, params=None):
