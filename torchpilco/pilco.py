@@ -672,7 +672,10 @@ class PILCO:
         covs = (self.config.start_state_var * eye).expand(len(steps), D, D)
         m0 = x0.mean if x0.mean.dim() == 2 else x0.mean[None]
         S0 = x0.cov if x0.cov.dim() == 3 else x0.cov[None]
-        return Gaussian(torch.cat([m0, means]), torch.cat([S0, covs])), steps
+        # built at every evaluation of the objective: its parts are valid already
+        # (p(x_0) was checked, v > 0), so no factorisation to check them again
+        mix = Gaussian(torch.cat([m0, means]), torch.cat([S0, covs]), validate=False)
+        return mix, steps
 
     def objective(self) -> Tensor:
         """``J(theta) / (T+1)``: the predicted expected cost per time step (a scalar),

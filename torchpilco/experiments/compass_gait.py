@@ -983,6 +983,8 @@ def search_state(config: CompassGaitConfig, params=None):
         return initial_state(config, params)
     if not config.search_components:
         return initial_state(dataclasses.replace(config, initial_var=wide), params)
+    if params is None and config.hip_speed:  # once, not once per component
+        params = make_env(config).params
     rng = np.random.default_rng(config.seed)
     mu = np.asarray(config.initial_mean, dtype=np.float64)
     means = rng.multivariate_normal(mu, wide * np.eye(4), size=config.search_components)
