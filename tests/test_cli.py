@@ -181,6 +181,27 @@ def test_make_propagator_by_name():
         make_propagator("unscented")
 
 
+@pytest.mark.parametrize(("k", "n"), [(0, 10), (7, 10), (9, 10), (10, 10), (41, 100), (1, 3)])
+def test_success_interval_is_wilsons(k, n):
+    from scipy.stats import binomtest
+
+    from torchpilco.experiments import success_interval
+
+    ref = binomtest(k, n).proportion_ci(confidence_level=0.95, method="wilson")
+    lo, hi = success_interval(k, n)
+    assert lo == pytest.approx(ref.low, abs=1e-12) and hi == pytest.approx(ref.high, abs=1e-12)
+    assert 0 <= lo <= k / n <= hi <= 1
+
+
+def test_success_interval_refuses_bad_counts():
+    from torchpilco.experiments import success_interval
+
+    with pytest.raises(ValueError, match="trials must be positive"):
+        success_interval(0, 0)
+    with pytest.raises(ValueError, match=r"successes must be in \[0, 10\]"):
+        success_interval(11, 10)
+
+
 def test_pendulum_wrapper_observes_the_state():
     import math
 

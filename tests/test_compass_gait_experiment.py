@@ -13,6 +13,7 @@ import torch
 
 from torchpilco.distributions import Gaussian, Particles
 from torchpilco.experiments import compass_gait as cg
+from torchpilco.experiments import success_interval
 from torchpilco.experiments.compass_gait import (
     CompassGaitConfig,
     evaluate_policy,
@@ -40,6 +41,8 @@ def test_initial_state_allows_an_uphill_walk():
     res = evaluate_policy(None, cfg, swing_torque=cg.reference_controller)
     assert res["successes"] == 3, res
     assert min(res["steps"]) >= 10 and min(res["distance"]) >= 3.0 and not any(res["fell"])
+    assert res["success_interval"] == list(success_interval(3, 3))  # 3 of 3: still >= 0.44
+    assert res["success_interval"][0] == pytest.approx(0.4385, abs=1e-4)
 
 
 def test_left_right_wrapper_has_the_stance_swing_physics():

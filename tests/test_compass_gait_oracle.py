@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import importlib.util
+import json
 import os
 
 import numpy as np
@@ -192,3 +193,62 @@ def test_true_dynamics_port_has_the_push_off_impact(oracle):
     yt = torch.tensor(y[:2], requires_grad=True)
     true._toe_off_impact(yt).sum().backward()
     assert yt.grad is not None and torch.isfinite(yt.grad).all()
+
+
+# -- benchmarks/compass_gait_checkpoint.py ---------------------------------------------------
+
+
+def test_checkpoint_diagnosis_of_a_smoke_run(tmp_path):
+    """The script on a one-iteration run: its true curve is the walks' cost per step, both
+    propagators start at the true cost of the narrow p(x_0), and the options apply."""
+    check = _script("compass_gait_checkpoint")
+    out = tmp_path / "run"
+    cfg = cg.CompassGaitConfig(
+        out=str(out), smoke=True, progress=False, iterations=1, stop_when_solved=False,
+        recording="none",
+    )  # fmt: skip
+    cg.run(cfg)
+    png, js = tmp_path / "check.png", tmp_path / "check.json"
+    argv = ["--run", str(out), "--starts", "3", "--particles", "50", "--refit"]
+    row = check.main([*argv, "--png", str(png), "--json", str(js)])
+    assert png.stat().st_size > 0 and json.loads(js.read_text())["starts"] == 3
+    T = cfg.effective().horizon
+    assert set(row["curves"]) == {
+        "true walker",
+        "checkpoint's GP: moment_matching",
+        "checkpoint's GP: particles",
+        "refitted GP: moment_matching",
+        "refitted GP: particles",
+    }
+    assert all(len(c) == T + 1 for c in row["curves"].values())
+    # the true curve: the library's trajectory cost of the same walks, per step
+    learner = check.load_learner(check.load_config(str(out), {}), str(out / "checkpoint.pt"))
+    env = cg.make_env(cfg.effective())
+    costs = [
+        cg.trajectory_cost(
+            learner.cost, cg.walk(env, learner._policy_action, 10.0, seed=50_000 + i)["states"], T
+        )
+        for i in range(3)
+    ]
+    env.close()
+    assert np.mean(row["curves"]["true walker"]) == pytest.approx(np.mean(costs), rel=1e-12)
+    for name, c in row["curves"].items():
+        assert c[0] == pytest.approx(row["curves"]["true walker"][0], abs=0.05), name
+    assert 0 <= row["successes"] <= 3
+    assert row["wilson_95"][0] <= row["success_rate"] <= row["wilson_95"][1]
+    # a longer horizon, and the best trial's policy
+    row = check.main(["--run", str(out), "--starts", "1", "--particles", "10", "--horizon",
+                      "0.1", "--policy", "best"])  # fmt: skip
+    assert all(len(c) == 2 for c in row["curves"].values())
+    with pytest.raises(SystemExit, match="longer than the test's walks"):
+        check.main(
+            ["--run", str(out), "--horizon", "5", "--set", "smoke=false", "test_seconds=0.5"]
+        )
+    best = check.load_learner(learner_cfg := check.load_config(str(out), {}),
+                              str(out / "checkpoint.pt"), "best")  # fmt: skip
+    trainable = [p for p in best.policy.parameters() if p.requires_grad]
+    for p, v in zip(trainable, best.best_trial["params"], strict=True):
+        assert torch.equal(p, v)
+    assert learner_cfg.smoke
+    with pytest.raises(ValueError, match="policy must be"):
+        check.load_learner(learner_cfg, str(out / "checkpoint.pt"), "first")

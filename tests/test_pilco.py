@@ -436,6 +436,44 @@ def test_start_states_join_p_x0_in_the_objective_only(tmp_path):
         make_learner(tp.ParticleSampling(num_particles=10), start_states=2)
 
 
+def test_objective_models_average_the_objective_over_the_last_fits(tmp_path):
+    """``objective_models = M``: the objective is the mean of the objective under the
+    current GP and the ``M - 1`` fits before it, each with its own data; the recorded
+    prediction is the current GP's; the past fits survive a checkpoint."""
+    learner = make_learner(objective_models=3, **_QUICK)
+    learner.learn(3, checkpoint_dir=tmp_path)
+    assert [r["objective_models"] for r in learner.records] == [1, 2, 3]
+    past = learner.past_models
+    assert len(past) == 2
+    # the fits of iterations 2 and 1: the data before each of the last two trials
+    n = learner.num_transitions
+    sizes = [m.train_inputs.shape[0] for m in (learner.model, *past)]
+    steps = [e.num_steps for e in learner.episodes]
+    assert sizes == [n - steps[-1], n - steps[-1] - steps[-2], n - sum(steps[-3:])]
+    with torch.no_grad():
+        values = []
+        current = learner.model
+        for m in (current, *past):
+            learner.model = m
+            values.append(learner.predict()[1].mean().item())
+        learner.model = current
+        assert learner.objective().item() == pytest.approx(np.mean(values), rel=1e-12)
+        assert np.ptp(values) > 1e-8  # the fits differ
+        rec = learner.predict()[1].mean().item()
+    assert rec == pytest.approx(values[0], rel=1e-12)
+    # resume: the same past fits, the same objective
+    resumed = make_learner(objective_models=3, **_QUICK).resume(tmp_path)
+    assert len(resumed.past_models) == 2
+    with torch.no_grad():
+        assert resumed.objective().item() == pytest.approx(learner.objective().item(), rel=1e-10)
+    # off by default: nothing kept
+    plain = make_learner(**_QUICK)
+    plain.learn(2)
+    assert plain.past_models == [] and plain.records[-1]["objective_models"] == 1
+    with pytest.raises(ValueError, match="objective_models"):
+        make_learner(objective_models=0)
+
+
 # -- crashes ---------------------------------------------------------------------------------
 class Flaky(tp.MomentMatching):
     """Moment matching that breaks down from the ``fail_at``-th rollout on (``once``: only then)."""

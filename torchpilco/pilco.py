@@ -52,6 +52,7 @@ Errors that are not numerical (a shape mismatch, say) are raised.
 from __future__ import annotations
 
 import collections
+import copy
 import dataclasses
 import logging
 import math
@@ -141,6 +142,14 @@ class PILCOConfig:
             cost recorded before each trial stays that of ``p(x_0)``. Gaussian
             propagators only (the mixture is propagated component by component).
         start_state_var: see ``start_states``.
+        objective_models: ``M``, the GPs the policy search's objective averages over:
+            the one fitted to all data and the fits of the ``M - 1`` iterations before
+            (each with its own data and hyper-parameters; 1: the current GP alone,
+            PILCO). A policy change that only the newest fit rates well, an error of
+            that fit where the last trial's data changed it, must also look good to
+            the models before it (a small ensemble against model exploitation). Each
+            evaluation costs ``M`` rollouts. The predicted cost recorded before each
+            trial stays the current GP's.
         restarts: extra optimisations from perturbed parameters (the best is kept).
         restart_noise: standard deviation of the (absolute) Gaussian perturbation of
             every policy parameter for a restart.
@@ -185,6 +194,7 @@ class PILCOConfig:
     termination_cost: float | None = None
     start_states: int = 0
     start_state_var: float = 1e-3
+    objective_models: int = 1
     restarts: int = 0
     restart_noise: float = 0.1
     crash_retries: int = 2
@@ -231,6 +241,8 @@ class PILCOConfig:
             raise ValueError(f"start_states must be non-negative, got {self.start_states}")
         if not (self.start_state_var > 0 and math.isfinite(self.start_state_var)):
             raise ValueError(f"start_state_var must be positive, got {self.start_state_var}")
+        if self.objective_models < 1:
+            raise ValueError(f"objective_models must be at least 1, got {self.objective_models}")
         if self.crash_retries < 0:
             raise ValueError(f"crash_retries must be non-negative, got {self.crash_retries}")
         if self.stall_restarts < 0:
@@ -471,6 +483,8 @@ class PILCO:
         self.episodes: list[Episode] = []
         self.records: list[dict[str, Any]] = []
         self.model: GPDynamicsModel | None = None
+        # the fits of earlier iterations, newest first (config.objective_models)
+        self.past_models: list[GPDynamicsModel] = []
         self.optimizer: torch.optim.Optimizer | None = None
         self.iteration = 0
         # the policy of the lowest-scoring trial (warm_start="best_trial")
@@ -588,8 +602,15 @@ class PILCO:
 
     # -- model --------------------------------------------------------------------------
     def fit_model(self) -> GPDynamicsModel:
-        """(Re)fit the GP to all data; hyper-parameters start from the last fit."""
+        """(Re)fit the GP to all data; hyper-parameters start from the last fit.
+
+        With ``config.objective_models = M > 1`` the last fit (its data and
+        hyper-parameters) first joins :attr:`past_models`, which keeps ``M - 1``.
+        """
         X, Y = self.dataset()
+        keep = self.config.objective_models - 1
+        if self.model is not None and keep > 0:
+            self.past_models = [copy.deepcopy(self.model), *self.past_models][:keep]
         if self.model is None:
             self.model = GPDynamicsModel(
                 X, Y, features=self.features, absolute_targets=self.absolute_targets
@@ -680,14 +701,24 @@ class PILCO:
     def objective(self) -> Tensor:
         """``J(theta) / (T+1)``: the predicted expected cost per time step (a scalar),
         with ``config.exploration`` times the cost's standard deviation added per step,
-        from :meth:`search_state` (``p(x_0)`` unless ``config.start_states``)."""
-        _, mean, var = self.predict(initial_state=self.search_state()[0])
+        from :meth:`search_state` (``p(x_0)`` unless ``config.start_states``); with
+        :attr:`past_models` (``config.objective_models``), the mean of that value under
+        the current GP and each of them."""
+        start = self.search_state()[0]
         b = self.config.exploration
-        if not b:
-            return mean.mean()
-        # below 1e-16 (a near-certain cost, e.g. at x_0) the bonus is flat: sqrt's
-        # slope at 0 would be infinite
-        return (mean + b * var.clamp_min(1e-16).sqrt()).mean()
+        current = self.model
+        values = []
+        try:
+            for model in [current, *self.past_models]:
+                self.model = model
+                _, mean, var = self.predict(initial_state=start)
+                # below 1e-16 (a near-certain cost, e.g. at x_0) the bonus is flat: sqrt's
+                # slope at 0 would be infinite
+                bonus = b * var.clamp_min(1e-16).sqrt() if b else 0.0
+                values.append((mean + bonus).mean())
+        finally:
+            self.model = current
+        return values[0] if len(values) == 1 else torch.stack(values).mean()
 
     # -- optimisation -------------------------------------------------------------------
     def _make_optimizer(
@@ -981,6 +1012,8 @@ class PILCO:
             # the best trial's steps whose states joined p(x_0) in the objective
             "search_start_steps": search_steps,
             "search_start_iteration": search_from,
+            # the GPs the search's objective averaged over (config.objective_models)
+            "objective_models": 1 + len(self.past_models),
             "trial_score": score,
             "message": opt["message"] or pred["message"],
             "fit_seconds": fit_seconds,
@@ -1163,6 +1196,7 @@ class PILCO:
             "records": self.records,
             "policy": self.policy.state_dict(),
             "model": None if self.model is None else self.model.state_dict(),
+            "past_models": [m.state_dict() for m in self.past_models],
             "optimizer": None if self.optimizer is None else self.optimizer.state_dict(),
             "best_trial": self.best_trial,
             "rng": self.rng.bit_generator.state,
@@ -1218,27 +1252,9 @@ class PILCO:
         self.records = list(state["records"])
         self.policy.load_state_dict(state["policy"])
         self.best_trial = state.get("best_trial")  # none before warm_start existed
-        if state["model"] is not None:
-            m = state["model"]
-            self.model = GPDynamicsModel(
-                m["train_inputs"],
-                m["train_targets"],
-                features=m["feature_mask"],
-                absolute_targets=self.absolute_targets,
-            )
-            # the fit's noise floor is a GreaterThan constraint (a fresh model has a
-            # plain Positive one, whose transform ignores a loaded lower bound)
-            floor = m.get("gp.likelihood.noise_covar.raw_noise_constraint.lower_bound")
-            if floor is not None and float(floor) > 0:
-                import gpytorch
-
-                self.model.gp.likelihood.noise_covar.register_constraint(
-                    "raw_noise", gpytorch.constraints.GreaterThan(float(floor))
-                )
-            self.model.load_state_dict(m)
-            self.model.gp.eval()
-        else:
-            self.model = None
+        self.model = None if state["model"] is None else self._model_from_state(state["model"])
+        # none before objective_models existed
+        self.past_models = [self._model_from_state(m) for m in state.get("past_models", [])]
         if state["optimizer"] is not None:
             params = _policy_params(self.policy)
             self.optimizer = self._make_optimizer(params, max_evals=self._budget())
@@ -1258,6 +1274,27 @@ class PILCO:
                 s["gauss"],
             )
         )
+
+    def _model_from_state(self, m: dict[str, Any]) -> GPDynamicsModel:
+        """A GP rebuilt from its ``state_dict`` (training data included), in eval mode."""
+        model = GPDynamicsModel(
+            m["train_inputs"],
+            m["train_targets"],
+            features=m["feature_mask"],
+            absolute_targets=self.absolute_targets,
+        )
+        # the fit's noise floor is a GreaterThan constraint (a fresh model has a
+        # plain Positive one, whose transform ignores a loaded lower bound)
+        floor = m.get("gp.likelihood.noise_covar.raw_noise_constraint.lower_bound")
+        if floor is not None and float(floor) > 0:
+            import gpytorch
+
+            model.gp.likelihood.noise_covar.register_constraint(
+                "raw_noise", gpytorch.constraints.GreaterThan(float(floor))
+            )
+        model.load_state_dict(m)
+        model.gp.eval()
+        return model
 
     def resume(self, checkpoint_dir: str | os.PathLike) -> PILCO:
         """Load the checkpoint in ``checkpoint_dir`` into this learner and return it.

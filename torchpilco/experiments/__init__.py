@@ -29,6 +29,7 @@ __all__ = [
     "optimizer_keep",
     "recording_path",
     "run_from_argv",
+    "success_interval",
     "summarize",
     "write_json",
 ]
@@ -71,6 +72,35 @@ def optimizer_keep(propagator) -> str:
     """``PILCOConfig.keep`` for a propagator: ``"best"`` for a deterministic objective,
     ``"last"`` for particles with fresh random numbers at every evaluation."""
     return "best" if getattr(propagator, "common_random_numbers", True) else "last"
+
+
+def success_interval(
+    successes: int, trials: int, z: float = 1.959963984540054
+) -> tuple[float, float]:
+    """The Wilson score interval of a success rate (95% for the default ``z``).
+
+    A test of a few starts says little: 7 successes in 10 give ``(0.40, 0.89)``.
+
+    Args:
+        successes: ``k``, with ``0 <= k <= n``.
+        trials: ``n > 0``.
+        z: the standard normal quantile of the interval's level (97.5%: a 95% interval).
+
+    Returns:
+        ``(low, high)``, within ``[0, 1]``.
+    """
+    if trials <= 0:
+        raise ValueError(f"trials must be positive, got {trials}")
+    if not 0 <= successes <= trials:
+        raise ValueError(f"successes must be in [0, {trials}], got {successes}")
+    p = successes / trials
+    den = 1 + z**2 / trials
+    mid = (p + z**2 / (2 * trials)) / den
+    half = z * math.sqrt(p * (1 - p) / trials + z**2 / (4 * trials**2)) / den
+    # at k = 0 or k = n one end is exactly 0 or 1 (round-off would miss it)
+    low = 0.0 if successes == 0 else max(0.0, mid - half)
+    high = 1.0 if successes == trials else min(1.0, mid + half)
+    return low, high
 
 
 def recording_path(out: str, recording: str | None) -> str | None:

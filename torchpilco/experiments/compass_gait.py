@@ -106,6 +106,7 @@ from torchpilco.experiments import (
     make_propagator,
     optimizer_keep,
     recording_path,
+    success_interval,
     write_json,
 )
 from torchpilco.policies import Policy, saturate, saturate_points
@@ -248,6 +249,9 @@ class CompassGaitConfig:
             moment matching and linearisation only). A policy must then walk on from
             the states of its best walk, not only from the start.
         start_state_var: see ``start_states``.
+        objective_models: the GPs the search's objective averages over, the current one
+            and the fits of the iterations before it (``PILCOConfig.objective_models``;
+            1: the current GP alone).
         restarts: optimisation restarts per iteration (from the optimised policy with every
             parameter perturbed by ``N(0, restart_noise^2)``; the best is kept).
         restart_noise: see ``restarts``.
@@ -322,6 +326,7 @@ class CompassGaitConfig:
     warm_start: str = "last"
     start_states: int = 0
     start_state_var: float = 1e-3
+    objective_models: int = 1
     restarts: int = 0
     restart_noise: float = 0.3
     fit_max_iter: int = 60
@@ -404,7 +409,13 @@ class CompassGaitConfig:
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
                 raise ValueError(f"{name} must be a positive number, got {value!r}")
-        for name in ("iterations", "initial_random_rollouts", "num_basis", "test_starts"):
+        for name in (
+            "iterations",
+            "initial_random_rollouts",
+            "num_basis",
+            "test_starts",
+            "objective_models",
+        ):
             if not getattr(self, name) >= 1:
                 raise ValueError(f"{name} must be at least 1, got {getattr(self, name)!r}")
         for name in ("initial_horizon_seconds", "horizon_increment_seconds", "search_initial_var"):
@@ -936,6 +947,7 @@ def make_learner(config: CompassGaitConfig):
         warm_start=cfg.warm_start,
         start_states=cfg.start_states,
         start_state_var=cfg.start_state_var,
+        objective_models=cfg.objective_models,
         termination_cost=1.0,  # a fall: lying on the ground (trajectory_cost)
         restarts=cfg.restarts,
         restart_noise=cfg.restart_noise,
@@ -1183,8 +1195,9 @@ def evaluate_policy(
 
     Returns:
         A dict with per-start lists ``distance``, ``steps``, ``fell``, ``fall``,
-        ``final_hip_velocity``, ``success``, the counts ``successes`` and ``solved``, and
-        ``trajectory_cost``: the mean over the starts of the cost per time step over the
+        ``final_hip_velocity``, ``success``, the counts ``successes`` and ``solved``,
+        ``success_interval`` (the 95% Wilson interval of the success rate: ten starts
+        say little, 7 of 10 gives 0.40-0.89), and ``trajectory_cost``: the mean over the starts of the cost per time step over the
         learning horizon (a Monte Carlo estimate of the expected trajectory cost, Fig. 5).
     """
     cfg = config.effective()
@@ -1214,6 +1227,7 @@ def evaluate_policy(
         **out,
         "successes": n_ok,
         "solved": n_ok >= cfg.success_min,
+        "success_interval": list(success_interval(n_ok, cfg.test_starts)),
         "trajectory_cost": float(np.mean(out["cost"])),
     }
 

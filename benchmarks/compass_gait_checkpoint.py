@@ -1,0 +1,250 @@
+"""A compass-gait checkpoint's policy: how often it walks, and how well its models see it.
+
+The issue's success test has 10 starts, so a policy that walks from 40% of the starts
+can pass 7 of them by the draw. And the policy search ranks policies by the GP's
+prediction, which can be far from what the walker does. For one checkpoint of a
+``torchpilco compass-gait`` run (``--run DIR``; ``checkpoint.pt`` or ``--checkpoint``)
+this script measures, for its policy (``--policy last``) or its best trial's
+(``--policy best``):
+
+1. the success test on ``--starts`` starts drawn from ``p(x_0)`` with seeds of their own
+   (``--seed-base``), the success rate with its 95% Wilson interval, beside the run's own
+   10-start test;
+2. the expected cost per time step over ``--horizon`` seconds from ``p(x_0)`` (the
+   narrow test start, not the search's wider one): measured on the true walker (the
+   mean over the same starts, a fall pays 1 per missing step), and predicted under the
+   checkpoint's GP by moment matching and by ``--particles`` particles; with ``--refit``
+   also under the GP refitted to all the checkpoint's data, the model the next search
+   would use (a checkpoint's GP is the one its last search used, fitted before that
+   trial's data);
+3. ``--png``: the per-step curves as a figure; ``--json``: all numbers.
+
+Usage::
+
+    torchpilco compass-gait --out runs/cg --iterations 3
+    python benchmarks/compass_gait_checkpoint.py --run runs/cg --refit --png runs/cg/check.png
+
+The run's settings come from ``DIR/summary.json`` (a finished run) and ``--set
+KEY=VALUE`` (an unfinished run's settings, or a longer ``horizon_seconds``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import dataclasses
+import json
+import os
+from typing import Any
+
+import numpy as np
+import torch
+
+from torchpilco.cli import build_config
+from torchpilco.experiments import compass_gait as cg
+from torchpilco.experiments import make_propagator, success_interval
+from torchpilco.pilco import CHECKPOINT_FILE
+
+
+def load_config(run: str, overrides: dict[str, str]) -> cg.CompassGaitConfig:
+    """The run's :class:`CompassGaitConfig`: its ``summary.json``, then ``overrides``."""
+    path = os.path.join(run, "summary.json")
+    base = cg.CompassGaitConfig()
+    if os.path.exists(path):
+        with open(path) as f:
+            saved = json.load(f)["config"]
+        fields = {f.name for f in dataclasses.fields(base)}
+        kwargs = {k: tuple(v) if isinstance(v, list) else v for k, v in saved.items()}
+        base = cg.CompassGaitConfig(**{k: v for k, v in kwargs.items() if k in fields})
+    if overrides:
+        parsed = build_config(cg.CompassGaitConfig, overrides)  # checks names and values
+        base = dataclasses.replace(base, **{k: getattr(parsed, k) for k in overrides})
+    return base
+
+
+def load_learner(config: cg.CompassGaitConfig, checkpoint: str, policy: str = "last"):
+    """The learner of ``config`` with ``checkpoint`` loaded, its horizon ``config``'s.
+
+    Args:
+        config: the run's settings (``horizon_seconds`` may differ from the run's).
+        checkpoint: a ``checkpoint.pt``.
+        policy: ``"last"`` (the checkpoint's policy) or ``"best"`` (its best trial's).
+    """
+    learner = cg.make_learner(config)
+    state = torch.load(checkpoint, weights_only=True)
+    # a diagnosis may look further than the run did
+    state["max_horizon"] = learner.max_horizon
+    learner.load_state_dict(state)
+    learner.horizon = learner.max_horizon
+    if policy == "best":
+        if learner.best_trial is None:
+            raise ValueError(f"{checkpoint} holds no trial yet")
+        # the trial's snapshot of the trainable parameters, in their order
+        params = [p for p in learner.policy.parameters() if p.requires_grad]
+        with torch.no_grad():
+            for p, v in zip(params, learner.best_trial["params"], strict=True):
+                p.copy_(v)
+    elif policy != "last":
+        raise ValueError(f"policy must be 'last' or 'best', got {policy!r}")
+    return learner
+
+
+def true_costs(
+    learner, config: cg.CompassGaitConfig, starts: int, seed_base: int
+) -> dict[str, Any]:
+    """Walks of ``test_seconds`` from ``starts`` draws of ``p(x_0)``.
+
+    Returns:
+        ``cost``: the `(T+1)` mean cost per step over the learner's horizon ``T`` (a
+        fallen walker pays 1 per missing step), and the per-start lists ``success``,
+        ``steps``, ``distance``, ``fell``.
+    """
+    cfg = config.effective()
+    env = cg.make_env(cfg)
+    T = learner.horizon
+    C = np.ones((starts, T + 1))
+    out: dict[str, list[Any]] = {"success": [], "steps": [], "distance": [], "fell": []}
+    act = learner._policy_action
+    for i in range(starts):
+        w = cg.walk(env, act, cfg.test_seconds, seed=seed_base + i)
+        x = torch.as_tensor(np.asarray(w["states"][: T + 1]), dtype=torch.float64)
+        with torch.no_grad():
+            c = learner.cost(x).numpy()
+        C[i, : len(c)] = c
+        ok = (
+            not w["fell"]
+            and w["num_steps"] >= cfg.success_steps
+            and w["distance"] >= cfg.success_distance
+        )
+        out["success"].append(bool(ok))
+        out["steps"].append(int(w["num_steps"]))
+        out["distance"].append(float(w["distance"]))
+        out["fell"].append(bool(w["fell"]))
+    env.close()
+    return {"cost": C.mean(0), **out}
+
+
+def predicted_costs(learner, model, x0, particles: int, seed: int) -> dict[str, np.ndarray]:
+    """`(T+1)` expected costs per step under ``model``: moment matching and particles."""
+    saved_model, saved_prop = learner.model, learner.propagator
+    out = {}
+    try:
+        learner.model = model
+        with torch.no_grad():
+            learner.propagator = make_propagator("moment_matching")
+            out["moment_matching"] = learner.predict(initial_state=x0)[1].numpy()
+            learner.propagator = make_propagator("particles", particles, seed)
+            out["particles"] = learner.predict(initial_state=x0)[1].numpy()
+    finally:
+        learner.model, learner.propagator = saved_model, saved_prop
+    return out
+
+
+def plot(curves: dict[str, np.ndarray], dt: float, path: str, title: str) -> str:
+    """The per-step cost curves against time (a PNG)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7, 4))
+    for name, c in curves.items():
+        style = "k-" if name == "true walker" else "--" if "refit" in name else "-"
+        ax.plot(np.arange(len(c)) * dt, c, style, label=name)
+    ax.set_xlabel("time (s)")
+    ax.set_ylabel("expected cost per step")
+    ax.set_ylim(0, 1.05)
+    ax.set_title(title)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def main(argv=None) -> dict[str, Any]:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--run", required=True, help="a compass-gait run's output directory")
+    ap.add_argument("--checkpoint", default="", help=f"default: RUN/{CHECKPOINT_FILE}")
+    ap.add_argument("--policy", default="last", choices=("last", "best"))
+    ap.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE")
+    ap.add_argument("--starts", type=int, default=100, help="starts of the success test")
+    ap.add_argument("--seed-base", type=int, default=50_000, help="their first seed")
+    ap.add_argument("--horizon", type=float, default=0.0, help="seconds (default: the run's)")
+    ap.add_argument("--particles", type=int, default=400)
+    ap.add_argument("--refit", action="store_true", help="also the GP refitted to all data")
+    ap.add_argument("--png", default="", help="write the cost curves here")
+    ap.add_argument("--json", default="", help="write the numbers here")
+    args = ap.parse_args(argv)
+    if args.starts < 1:
+        raise SystemExit(f"--starts must be positive, got {args.starts}")
+    torch.set_default_dtype(torch.float64)
+    over = dict(s.split("=", 1) for s in args.set)
+    if args.horizon > 0:
+        over["horizon_seconds"] = str(args.horizon)
+    config = load_config(args.run, over)
+    ck = args.checkpoint or os.path.join(args.run, CHECKPOINT_FILE)
+    learner = load_learner(config, ck, args.policy)
+    if learner.model is None:
+        raise SystemExit(f"{ck} holds no model yet")
+    cfg = config.effective()
+    if learner.horizon * cfg.dt > cfg.test_seconds + 1e-9:
+        raise SystemExit(
+            f"the horizon ({learner.horizon * cfg.dt:g} s) is longer than the test's walks "
+            f"(test_seconds = {cfg.test_seconds:g})"
+        )
+    env = cg.make_env(cfg)
+    x0 = cg.initial_state(cfg, env.unwrapped.params)
+    env.close()
+    # 1. the success test, on many starts and on the run's own ten
+    true = true_costs(learner, config, args.starts, args.seed_base)
+    k, n = int(sum(true["success"])), args.starts
+    lo, hi = success_interval(k, n)
+    test = cg.evaluate_policy(learner._policy_action, config, learner.cost)
+    # 2. the models' view of the same policy
+    curves = {"true walker": true["cost"]}
+    models = {"checkpoint's GP": learner.model}
+    if args.refit:
+        learner.model = copy.deepcopy(learner.model)
+        models["refitted GP"] = learner.fit_model()
+    for name, model in models.items():
+        for prop, c in predicted_costs(learner, model, x0, args.particles, cfg.seed).items():
+            curves[f"{name}: {prop}"] = c
+    T = learner.horizon
+    row = {
+        "checkpoint": ck,
+        "iteration": learner.iteration,
+        "policy": args.policy,
+        "data_seconds": learner.data_seconds,
+        "horizon_seconds": T * cfg.dt,
+        "successes": k,
+        "starts": n,
+        "success_rate": k / n,
+        "wilson_95": [lo, hi],
+        "mean_steps": float(np.mean(true["steps"])),
+        "mean_distance": float(np.mean(true["distance"])),
+        "falls": int(sum(true["fell"])),
+        "test_successes": int(test["successes"]),
+        "cost_per_step": {name: float(np.mean(c)) for name, c in curves.items()},
+        "curves": {name: c.tolist() for name, c in curves.items()},
+    }
+    print(
+        f"{ck} (iteration {row['iteration']}, {args.policy} policy, "
+        f"{row['data_seconds']:.1f} s of data)\n"
+        f"  success: {k}/{n} starts ({k / n:.0%}, 95% interval {lo:.0%}-{hi:.0%}), "
+        f"{row['falls']} falls, {row['mean_steps']:.1f} steps, {row['mean_distance']:.2f} m; "
+        f"the run's 10-start test: {row['test_successes']}/10"
+    )
+    print(f"  expected cost per step over {T * cfg.dt:g} s from p(x_0):")
+    for name, v in row["cost_per_step"].items():
+        print(f"    {name:34s} {v:.3f}")
+    if args.png:
+        plot(curves, cfg.dt, args.png, f"iteration {row['iteration']}: {k}/{n} starts walk")
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump(row, f, indent=1)
+    return row
+
+
+if __name__ == "__main__":
+    main()
