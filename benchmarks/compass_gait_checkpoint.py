@@ -24,8 +24,9 @@ Usage::
     torchpilco compass-gait --out runs/cg --iterations 3
     python benchmarks/compass_gait_checkpoint.py --run runs/cg --refit --png runs/cg/check.png
 
-The run's settings come from ``DIR/summary.json`` (a finished run) and ``--set
-KEY=VALUE`` (an unfinished run's settings, or a longer ``horizon_seconds``).
+The run's settings come from ``DIR/config.json`` (written when a run starts; else a
+finished run's ``summary.json``) and ``--set KEY=VALUE`` (e.g. a longer
+``horizon_seconds``).
 """
 
 from __future__ import annotations
@@ -47,15 +48,27 @@ from torchpilco.pilco import CHECKPOINT_FILE
 
 
 def load_config(run: str, overrides: dict[str, str]) -> cg.CompassGaitConfig:
-    """The run's :class:`CompassGaitConfig`: its ``summary.json``, then ``overrides``."""
-    path = os.path.join(run, "summary.json")
-    base = cg.CompassGaitConfig()
-    if os.path.exists(path):
-        with open(path) as f:
-            saved = json.load(f)["config"]
-        fields = {f.name for f in dataclasses.fields(base)}
-        kwargs = {k: tuple(v) if isinstance(v, list) else v for k, v in saved.items()}
-        base = cg.CompassGaitConfig(**{k: v for k, v in kwargs.items() if k in fields})
+    """The run's :class:`CompassGaitConfig` (its ``config.json``, else the ``config`` of
+    its ``summary.json``), then ``overrides``.
+
+    Raises:
+        FileNotFoundError: ``run`` holds neither (the settings would be guessed).
+    """
+    saved = None
+    for name, key in (("config.json", None), ("summary.json", "config")):
+        path = os.path.join(run, name)
+        if os.path.exists(path):
+            with open(path) as f:
+                saved = json.load(f)
+            saved = saved[key] if key else saved
+            break
+    if saved is None:
+        raise FileNotFoundError(
+            f"{run} holds no config.json or summary.json: the run's settings are unknown"
+        )
+    fields = {f.name for f in dataclasses.fields(cg.CompassGaitConfig)}
+    kwargs = {k: tuple(v) if isinstance(v, list) else v for k, v in saved.items()}
+    base = cg.CompassGaitConfig(**{k: v for k, v in kwargs.items() if k in fields})
     if overrides:
         parsed = build_config(cg.CompassGaitConfig, overrides)  # checks names and values
         base = dataclasses.replace(base, **{k: getattr(parsed, k) for k in overrides})

@@ -390,8 +390,18 @@ def test_smoke_run_writes_outputs_and_resumes(tmp_path):
     res = run(cfg)
     out = tmp_path / "run"
     assert res.summary["policy_parameters"] == res.learner.policy.num_parameters
-    for name in ("learning_curve.png", "gait.png", "run.rrd", "checkpoint.pt", "summary.json"):
+    for name in (
+        "config.json",
+        "learning_curve.png",
+        "gait.png",
+        "run.rrd",
+        "checkpoint.pt",
+        "summary.json",
+    ):
         assert (out / name).exists() and (out / name).stat().st_size > 0, name
+    # the settings that ran, written at the start: the summary's too
+    saved = json.loads((out / "config.json").read_text())
+    assert saved == json.loads((out / "summary.json").read_text())["config"]
     assert res.learner.iteration == 1
     s1 = json.loads((out / "summary.json").read_text())
     assert len(s1["learning_curve"]["data_seconds"]) == 2  # 0 s (random policy) + 1 iteration

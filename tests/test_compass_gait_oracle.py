@@ -250,5 +250,10 @@ def test_checkpoint_diagnosis_of_a_smoke_run(tmp_path):
     for p, v in zip(trainable, best.best_trial["params"], strict=True):
         assert torch.equal(p, v)
     assert learner_cfg.smoke
+    # an unfinished run: its config.json; a folder without settings is refused
+    (out / "summary.json").unlink()
+    assert check.load_config(str(out), {}) == learner_cfg
+    with pytest.raises(FileNotFoundError, match="settings are unknown"):
+        check.load_config(str(tmp_path), {})
     with pytest.raises(ValueError, match="policy must be"):
         check.load_learner(learner_cfg, str(out / "checkpoint.pt"), "first")

@@ -1391,8 +1391,8 @@ def _curve_from_records(records: list[dict[str, Any]], initial: dict[str, Any]) 
 def run(config: CompassGaitConfig) -> ExperimentResult | StudyResult:
     """Learn to walk up the slope with PILCO (or run a study if ``config.seeds`` is set).
 
-    Writes into ``config.out``: the checkpoint and ``learning_curve.json`` (after every
-    iteration), ``summary.json``, ``learning_curve.png``, ``gait.png`` and the Rerun
+    Writes into ``config.out``: ``config.json`` (the settings that run, at the start),
+    the checkpoint and ``learning_curve.json`` (after every iteration), ``summary.json``, ``learning_curve.png``, ``gait.png`` and the Rerun
     recording (``recording``).
 
     Returns:
@@ -1413,6 +1413,8 @@ def run(config: CompassGaitConfig) -> ExperimentResult | StudyResult:
 
     learner = make_learner(cfg)
     os.makedirs(cfg.out, exist_ok=True)
+    # the settings, before anything runs: an unfinished run's folder says what it is
+    write_json(os.path.join(cfg.out, "config.json"), dataclasses.asdict(cfg))
     # 1. resume: load the checkpoint before the recording is written
     if cfg.resume and os.path.exists(os.path.join(cfg.out, CHECKPOINT_FILE)):
         learner.resume(cfg.out)
