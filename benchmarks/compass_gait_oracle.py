@@ -205,6 +205,24 @@ def summarize_test(test: dict) -> dict:
     }
 
 
+def check_policy(learner, cfg, starts: int, seed_base: int = 50_000) -> dict:
+    """The success test of the learner's policy on ``starts`` further starts of ``p(x_0)``.
+
+    Returns:
+        ``check_successes``, ``check_starts`` and ``check_interval`` (the success rate's
+        95% Wilson interval).
+    """
+    check_cfg = dataclasses.replace(
+        cfg, test_starts=starts, test_seed=seed_base, success_min=min(cfg.success_min, starts)
+    )
+    test = cg.evaluate_policy(cg._policy_fn(learner), check_cfg, learner.cost)
+    return {
+        "check_successes": test["successes"],
+        "check_starts": starts,
+        "check_interval": test["success_interval"],
+    }
+
+
 def imitate_reference(learner, cfg, walks: int = 10, iterations: int = 300) -> float:
     """Fit the policy to :func:`~torchpilco.experiments.compass_gait.reference_controller`.
 
@@ -573,8 +591,20 @@ def main(argv=None) -> None:
     ap.add_argument(
         "--resume", action="store_true", help="with --loop and --out: continue from the checkpoints"
     )
+    ap.add_argument(
+        "--check-starts",
+        type=int,
+        default=0,
+        metavar="N",
+        help="after each search (not --loop): the success test on N further starts (seeds from "
+        "50000) too, with the success "
+        "rate's 95%% interval: ten starts cannot tell a walk from 40%% of the starts from one "
+        "from 90%%",
+    )
     ap.add_argument("--json", default="", help="write the results here")
     args = ap.parse_args(argv)
+    if args.check_starts < 0:
+        raise SystemExit(f"--check-starts must be non-negative, got {args.check_starts}")
     if (args.out or args.resume) and not args.loop:
         raise SystemExit("--out and --resume are for --loop")
     if args.resume and not args.out:
@@ -658,16 +688,17 @@ def main(argv=None) -> None:
                 else:
                     opt = learner.optimize_policy()
                 test = cg.evaluate_policy(cg._policy_fn(learner), test_cfg, learner.cost)
-                emit(
-                    {
-                        "seed": seed,
-                        "horizon": H,
-                        "round": r + 1,
-                        "J": opt["objective_after"],
-                        **summarize_test(test),
-                        "seconds": time.perf_counter() - t0,
-                    }
-                )
+                row = {
+                    "seed": seed,
+                    "horizon": H,
+                    "round": r + 1,
+                    "J": opt["objective_after"],
+                    **summarize_test(test),
+                    "seconds": time.perf_counter() - t0,
+                }
+                if args.check_starts:
+                    row.update(check_policy(learner, test_cfg, args.check_starts))
+                emit(row)
     if args.json:
         with open(args.json, "w") as f:
             json.dump(rows, f, indent=1)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import importlib.util
 import json
 import os
@@ -257,3 +258,21 @@ def test_checkpoint_diagnosis_of_a_smoke_run(tmp_path):
         check.load_config(str(tmp_path), {})
     with pytest.raises(ValueError, match="policy must be"):
         check.load_learner(learner_cfg, str(out / "checkpoint.pt"), "first")
+
+
+def test_oracle_check_policy_tests_further_starts(oracle):
+    """``--check-starts N``: the success test on N starts from seed 50000 on, with its interval."""
+    cfg = cg.CompassGaitConfig(
+        progress=False, test_seconds=1.0, success_steps=1, success_distance=0.1
+    )
+    learner = cg.make_learner(cfg)
+    row = oracle.check_policy(learner, cfg, 3)
+    ref = cg.evaluate_policy(
+        cg._policy_fn(learner),
+        dataclasses.replace(cfg, test_starts=3, test_seed=50_000),
+        learner.cost,
+    )
+    assert row["check_starts"] == 3 and row["check_successes"] == ref["successes"]
+    assert row["check_interval"] == ref["success_interval"]
+    with pytest.raises(SystemExit, match="check-starts"):
+        oracle.main(["--check-starts", "-1"])
