@@ -1197,8 +1197,9 @@ def evaluate_policy(
         A dict with per-start lists ``distance``, ``steps``, ``fell``, ``fall``,
         ``final_hip_velocity``, ``success``, the counts ``successes`` and ``solved``,
         ``success_interval`` (the 95% Wilson interval of the success rate: ten starts
-        say little, 7 of 10 gives 0.40-0.89), and ``trajectory_cost``: the mean over the starts of the cost per time step over the
-        learning horizon (a Monte Carlo estimate of the expected trajectory cost, Fig. 5).
+        say little, 7 of 10 gives 0.40-0.89), and ``trajectory_cost``: the mean over
+        the starts of the cost per time step over the learning horizon (a Monte Carlo
+        estimate of the expected trajectory cost, Fig. 5).
     """
     cfg = config.effective()
     env = make_env(cfg)
@@ -1392,8 +1393,8 @@ def run(config: CompassGaitConfig) -> ExperimentResult | StudyResult:
     """Learn to walk up the slope with PILCO (or run a study if ``config.seeds`` is set).
 
     Writes into ``config.out``: ``config.json`` (the settings that run, at the start),
-    the checkpoint and ``learning_curve.json`` (after every iteration), ``summary.json``, ``learning_curve.png``, ``gait.png`` and the Rerun
-    recording (``recording``).
+    the checkpoint and ``learning_curve.json`` (after every iteration), ``summary.json``,
+    ``learning_curve.png``, ``gait.png`` and the Rerun recording (``recording``).
 
     Returns:
         The :class:`~torchpilco.experiments.ExperimentResult`; ``solved`` is the success
