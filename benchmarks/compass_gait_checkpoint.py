@@ -115,21 +115,13 @@ def true_costs(
     cfg = config.effective()
     env = cg.make_env(cfg)
     T = learner.horizon
-    C = np.ones((starts, T + 1))
+    C = np.empty((starts, T + 1))
     out: dict[str, list[Any]] = {"success": [], "steps": [], "distance": [], "fell": []}
     act = learner._policy_action
     for i in range(starts):
         w = cg.walk(env, act, cfg.test_seconds, seed=seed_base + i)
-        x = torch.as_tensor(np.asarray(w["states"][: T + 1]), dtype=torch.float64)
-        with torch.no_grad():
-            c = learner.cost(x).numpy()
-        C[i, : len(c)] = c
-        ok = (
-            not w["fell"]
-            and w["num_steps"] >= cfg.success_steps
-            and w["distance"] >= cfg.success_distance
-        )
-        out["success"].append(bool(ok))
+        C[i] = cg.step_costs(learner.cost, w["states"], T)
+        out["success"].append(cg.walk_succeeded(w, cfg))
         out["steps"].append(int(w["num_steps"]))
         out["distance"].append(float(w["distance"]))
         out["fell"].append(bool(w["fell"]))

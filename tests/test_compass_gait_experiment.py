@@ -221,6 +221,23 @@ def test_cost_values_and_shape():
     assert h(torch.tensor([[0.0, 0.4, 0, 0], [0.4, 0.0, 0, 0]])).abs().max() < 1e-12
 
 
+def test_step_costs_pay_one_per_missing_step_and_the_success_rule():
+    """A walk that ended early pays 1 for every step left; the trajectory cost is their
+    mean; a walk succeeds with no fall, enough steps and enough distance."""
+    cfg = CompassGaitConfig()
+    cost = make_cost(cfg)
+    states = np.random.default_rng(0).normal(0, 0.3, size=(4, 4))
+    c = cg.step_costs(cost, states, 6)
+    assert c.shape == (7,) and np.all(c[4:] == 1.0)
+    np.testing.assert_allclose(c[:4], cost(torch.as_tensor(states)).numpy(), rtol=1e-15)
+    assert cg.trajectory_cost(cost, states, 6) == pytest.approx(c.mean(), rel=1e-14)
+    assert cg.step_costs(cost, states, 2).shape == (3,)  # longer trajectories are cut
+    ok = {"fell": False, "num_steps": cfg.success_steps, "distance": cfg.success_distance}
+    assert cg.walk_succeeded(ok, cfg)
+    for bad in ({"fell": True}, {"num_steps": cfg.success_steps - 1}, {"distance": 2.99}):
+        assert not cg.walk_succeeded({**ok, **bad}, cfg)
+
+
 # -- configuration --------------------------------------------------------------------------
 
 

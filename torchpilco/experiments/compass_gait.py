@@ -131,7 +131,9 @@ __all__ = [
     "run",
     "run_study",
     "main",
+    "step_costs",
     "trajectory_cost",
+    "walk_succeeded",
 ]
 
 logger = logging.getLogger(__name__)
@@ -1156,11 +1158,28 @@ def walk(
     }
 
 
-def trajectory_cost(cost, states: np.ndarray, horizon: int) -> float:
-    """Cost per time step of a trajectory over ``horizon + 1`` states.
+def step_costs(cost, states: np.ndarray, horizon: int) -> np.ndarray:
+    """The immediate costs of a trajectory's ``horizon + 1`` states.
 
     A walker that fell before the end pays the maximal cost 1 for every missing step
     (it lies on the ground).
+
+    Args:
+        cost: the immediate cost.
+        states: `(T'+1) x 4` states (``T' <= horizon``; later ones are ignored).
+        horizon: ``T``.
+
+    Returns:
+        `(T+1)` costs ``c(x_t)``, 1 after the end of a shorter trajectory.
+    """
+    x = torch.as_tensor(np.asarray(states[: horizon + 1]), dtype=torch.float64)
+    with torch.no_grad():
+        c = cost(x).detach().cpu().numpy()
+    return np.concatenate([c, np.ones(horizon + 1 - len(c))])
+
+
+def trajectory_cost(cost, states: np.ndarray, horizon: int) -> float:
+    """Cost per time step of a trajectory over ``horizon + 1`` states.
 
     Args:
         cost: the immediate cost.
@@ -1168,13 +1187,22 @@ def trajectory_cost(cost, states: np.ndarray, horizon: int) -> float:
         horizon: ``T``.
 
     Returns:
-        ``1/(T+1) sum_t c(x_t)``.
+        ``1/(T+1) sum_t c(x_t)`` of :func:`step_costs` (a fall pays 1 per missing step).
     """
-    x = torch.as_tensor(np.asarray(states[: horizon + 1]), dtype=torch.float64)
-    with torch.no_grad():
-        c = cost(x).detach().cpu().numpy()
-    missing = horizon + 1 - len(c)
-    return float((c.sum() + max(0, missing)) / (horizon + 1))
+    n = min(len(states), horizon + 1)
+    c = step_costs(cost, states, horizon)
+    # the states' own costs summed, then the missing steps' (as before the split)
+    return float((c[:n].sum() + (horizon + 1 - n)) / (horizon + 1))
+
+
+def walk_succeeded(w: dict[str, Any], config: CompassGaitConfig) -> bool:
+    """The success test of one walk of :func:`walk`: no fall, at least ``success_steps``
+    heel strikes and ``success_distance`` m up the slope."""
+    return (
+        not w["fell"]
+        and w["num_steps"] >= config.success_steps
+        and w["distance"] >= config.success_distance
+    )
 
 
 def evaluate_policy(
@@ -1210,11 +1238,7 @@ def evaluate_policy(
     }
     for i in range(cfg.test_starts):
         w = walk(env, policy, cfg.test_seconds, seed=cfg.test_seed + i, swing_torque=swing_torque)
-        ok = (
-            not w["fell"]
-            and w["num_steps"] >= cfg.success_steps
-            and w["distance"] >= cfg.success_distance
-        )
+        ok = walk_succeeded(w, cfg)
         out["distance"].append(w["distance"])
         out["steps"].append(w["num_steps"])
         out["fell"].append(w["fell"])
