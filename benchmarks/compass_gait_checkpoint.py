@@ -89,16 +89,12 @@ def load_learner(config: cg.CompassGaitConfig, checkpoint: str, policy: str = "l
     state["max_horizon"] = learner.max_horizon
     learner.load_state_dict(state)
     learner.horizon = learner.max_horizon
+    if policy not in ("last", "best"):
+        raise ValueError(f"policy must be 'last' or 'best', got {policy!r}")
     if policy == "best":
         if learner.best_trial is None:
             raise ValueError(f"{checkpoint} holds no trial yet")
-        # the trial's snapshot of the trainable parameters, in their order
-        params = [p for p in learner.policy.parameters() if p.requires_grad]
-        with torch.no_grad():
-            for p, v in zip(params, learner.best_trial["params"], strict=True):
-                p.copy_(v)
-    elif policy != "last":
-        raise ValueError(f"policy must be 'last' or 'best', got {policy!r}")
+        learner.load_best_trial_policy()
     return learner
 
 

@@ -382,6 +382,12 @@ def test_warm_start_from_the_best_trial(tmp_path):
     # the checkpoint keeps the best trial
     resumed = make_learner(warm_start="best_trial", **_QUICK).resume(tmp_path)
     assert resumed.best_trial["iteration"] == best + 1
+    # and puts its policy back on demand
+    assert resumed.load_best_trial_policy() == best + 1
+    for a, b in zip(resumed.policy.parameters(), ends[best], strict=True):
+        torch.testing.assert_close(a.detach(), b)
+    with pytest.raises(RuntimeError, match="no trial yet"):
+        make_learner(**_QUICK).load_best_trial_policy()
 
 
 def test_warm_start_from_the_last_policy_by_default():

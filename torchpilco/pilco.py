@@ -666,6 +666,20 @@ class PILCO:
             mean = mix
         return states, mean, var
 
+    def load_best_trial_policy(self) -> int:
+        """Set the policy's parameters to those of the best trial so far (:func:`trial_score`).
+
+        Returns:
+            That trial's iteration.
+
+        Raises:
+            RuntimeError: no trial yet.
+        """
+        if self.best_trial is None:
+            raise RuntimeError("no trial yet: the policy has no best trial to go back to")
+        _restore(_policy_params(self.policy), self.best_trial["params"])
+        return int(self.best_trial["iteration"])
+
     def search_state(self) -> tuple[Gaussian, list[int]]:
         """The start of the policy search's objective (``config.start_states``).
 
@@ -973,8 +987,7 @@ class PILCO:
         params = _policy_params(self.policy)
         start = self.iteration
         if self.config.warm_start == "best_trial" and self.best_trial is not None:
-            _restore(params, self.best_trial["params"])
-            start = self.best_trial["iteration"]
+            start = self.load_best_trial_policy()
         search_steps = self.search_state()[1]
         search_from = self.best_trial["iteration"] if search_steps else None  # type: ignore[index]
         opt = self.optimize_policy()
