@@ -300,7 +300,7 @@ def cmaes_search(
     theta0 = torch.cat([p.detach().reshape(-1) for p in policy.parameters()])
     g = torch.Generator().manual_seed(seed)
     N = learner.propagator.num_particles
-    x0 = learner.initial_state.sample(N, generator=g)  # N x 4
+    x0 = learner.search_initial_state.sample(N, generator=g)  # N x 4
 
     def unflatten(theta: Tensor) -> dict[str, Tensor]:  # P x K -> {name: P x shape}
         out, i = {}, 0
@@ -352,7 +352,7 @@ def particle_objective(learner, model, num_particles: int, seed: int) -> float:
     a search that fitted its own few particles' noise from one that fitted the model.
     """
     g = torch.Generator().manual_seed(seed)
-    x = learner.initial_state.sample(num_particles, generator=g).unsqueeze(0)  # 1 x N x 4
+    x = learner.search_initial_state.sample(num_particles, generator=g).unsqueeze(0)  # 1 x N x 4
     if hasattr(model, "reset"):
         model.reset()
     total = learner.cost(x)

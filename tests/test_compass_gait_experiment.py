@@ -305,16 +305,21 @@ def test_search_initial_var_widens_only_the_objectives_start():
         base = CompassGaitConfig(velocity_term=velocity_term)
         wide = dataclasses.replace(base, search_initial_var=1e-3)
         a, b = cg.make_learner(base), cg.make_learner(wide)
-        torch.testing.assert_close(b.initial_state.mean, a.initial_state.mean)
+        assert a.search_initial_state is a.initial_state
+        torch.testing.assert_close(b.search_initial_state.mean, a.initial_state.mean)
         # every entry of the start scales with the variance, v_hip's included
-        torch.testing.assert_close(b.initial_state.cov, 10.0 * a.initial_state.cov)
+        torch.testing.assert_close(b.search_initial_state.cov, 10.0 * a.initial_state.cov)
+        # the trials' start (and the recorded predictions') stays the narrow one
+        torch.testing.assert_close(b.initial_state.cov, a.initial_state.cov)
         np.testing.assert_array_equal(b.env.unwrapped.initial_cov, 1e-4 * np.eye(4))
     assert cg.make_learner(CompassGaitConfig(search_initial_var=0.0)).initial_state.cov[
         0, 0
     ].item() == pytest.approx(1e-4)
     # search_components: K narrow Gaussians at means drawn from the wide one
     cfg = CompassGaitConfig(velocity_term="hip_speed", search_initial_var=1e-3, search_components=3)
-    mix = cg.make_learner(cfg).initial_state
+    learner = cg.make_learner(cfg)
+    mix = learner.search_initial_state
+    assert learner.initial_state.mean.shape == (5,)
     assert mix.mean.shape == (3, 5) and mix.cov.shape == (3, 5, 5)
     for k in range(3):
         at = dataclasses.replace(cfg, initial_mean=tuple(mix.mean[k, :4].tolist()))

@@ -793,6 +793,42 @@ def test_predicted_costs_are_the_per_step_expected_costs():
             assert learner.objective().item() == pytest.approx(mean.mean().item(), rel=1e-12)
 
 
+def test_search_initial_state_is_the_objectives_start_only():
+    """``search_initial_state``: the objective (and ``start_states``' mixture) starts from
+    it; the prediction recorded before each trial keeps ``initial_state``, the trials'."""
+    wide = tp.Gaussian(torch.tensor([0.2]), 0.3**2 * torch.eye(1))
+    plain = make_learner(**_QUICK)
+    assert plain.search_initial_state is plain.initial_state
+    learner = make_learner(start_states=2, **_QUICK)
+    learner.search_initial_state = wide.to(torch.float64)
+    learner.learn(1)
+    with torch.no_grad():
+        _, narrow, _ = learner.predict()  # the record's policy and model
+        _, spread, _ = learner.predict(initial_state=learner.search_initial_state)
+    record = learner.records[0]
+    assert record["predicted_cost"] == pytest.approx(narrow.mean().item(), rel=1e-12)
+    assert abs(spread.mean().item() - narrow.mean().item()) > 1e-3
+    start, steps = learner.search_state()
+    assert len(steps) == 2
+    torch.testing.assert_close(start.mean[0], wide.mean.double())
+    torch.testing.assert_close(start.cov[0], wide.cov.double())
+    # the constructor: the same checks as initial_state, named
+    env, pol = Integrator(), LinearPolicy(1, 1, max_action=1.0)
+    cost = SaturatingCost(target=torch.tensor([1.0]), weight=torch.tensor([1.0]))
+    x0 = tp.Gaussian(torch.zeros(1), torch.eye(1))
+    two = tp.Gaussian(torch.zeros(2), torch.eye(2))
+    with pytest.raises(ValueError, match="search_initial_state is 2-dimensional"):
+        PILCO(env, pol, cost, tp.MomentMatching(), 8, x0, search_initial_state=two)
+    with pytest.raises(TypeError, match="search_initial_state must be a torchpilco.Gaussian"):
+        PILCO(env, pol, cost, tp.MomentMatching(), 8, x0, search_initial_state=torch.zeros(1))
+    mix = tp.Gaussian(torch.zeros(3, 1), torch.eye(1).expand(3, 1, 1))
+    with pytest.raises(ValueError, match="a mixture search_initial_state"):
+        PILCO(env, pol, cost, tp.ParticleSampling(10), 8, x0, search_initial_state=mix)
+    built = PILCO(env, pol, cost, tp.MomentMatching(), 8, x0, search_initial_state=mix)
+    assert built.search_initial_state.mean.shape == (3, 1)
+    assert built.search_initial_state.mean.dtype == torch.float64
+
+
 def test_mixture_initial_state_averages_the_component_objectives():
     """A `K x D` p(x_0) is an equal-weight mixture: J is the mean of the components' J."""
     learner = make_learner()

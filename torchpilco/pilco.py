@@ -339,6 +339,11 @@ def _is_numerical_failure(err: BaseException) -> bool:
     return any(w in msg for w in _FAILURE_WORDS)
 
 
+def _as_dtype(x: Gaussian, dtype: torch.dtype) -> Gaussian:
+    """``x`` in ``dtype``, still :class:`~torchpilco.Particles` if it was."""
+    return Particles(x.samples.to(dtype)) if isinstance(x, Particles) else x.to(dtype)
+
+
 def _to_list(x: Tensor | None) -> list | None:
     return None if x is None else x.detach().cpu().tolist()
 
@@ -375,6 +380,12 @@ class PILCO:
             average speed) that the cost can read.
         restart_init: optional ``f(policy, generator)`` that re-initialises the policy
             for a restart (default: perturb every parameter, ``restart_noise``).
+        search_initial_state: the start of the policy search's objective, when it
+            differs from ``p(x_0)`` (same forms as ``initial_state``; default:
+            ``initial_state``). A wider start asks the policy to work from states
+            around those the trials start from. The prediction recorded before each
+            trial (the learning curve's predicted cost, the recording's bands) stays
+            that of ``initial_state``, the distribution the trial starts from.
 
     Example:
         >>> learner = PILCO(env, policy, cost, tp.MomentMatching(), horizon=40,
@@ -396,6 +407,7 @@ class PILCO:
         features: Sequence[int] | Sequence[Sequence[int]] | Tensor | None = None,
         restart_init: Callable[[nn.Module, torch.Generator], None] | None = None,
         absolute_targets: Sequence[int] = (),
+        search_initial_state: Gaussian | None = None,
     ) -> None:
         self.config = config or PILCOConfig()
         self.config.validate()
@@ -421,23 +433,29 @@ class PILCO:
             raise TypeError(f"cost must be a torchpilco Cost, got {type(cost).__name__}")
         if not isinstance(policy, nn.Module) or not _policy_params(policy):
             raise TypeError("policy must be an nn.Module with trainable parameters")
-        if not isinstance(initial_state, Gaussian) or initial_state.mean.dim() not in (1, 2):
-            raise TypeError(
-                "initial_state must be a torchpilco.Gaussian with mean `D`, or a mixture "
-                "of K Gaussians with mean `K x D`"
-            )
-        if initial_state.mean.dim() == 2 and (
-            isinstance(initial_state, Particles) or isinstance(propagator, ParticleSampling)
+        for name, start in (
+            ("initial_state", initial_state),
+            ("search_initial_state", search_initial_state),
         ):
-            raise ValueError(
-                "a mixture initial_state (mean `K x D`) needs a Gaussian propagator; for "
-                "particles pass Particles drawn from the mixture instead"
-            )
-        if initial_state.dim != self.state_dim:
-            raise ValueError(
-                f"initial_state is {initial_state.dim}-dimensional but observations are "
-                f"{self.state_dim}-dimensional"
-            )
+            if start is None and name == "search_initial_state":
+                continue
+            if not isinstance(start, Gaussian) or start.mean.dim() not in (1, 2):
+                raise TypeError(
+                    f"{name} must be a torchpilco.Gaussian with mean `D`, or a mixture "
+                    "of K Gaussians with mean `K x D`"
+                )
+            if start.mean.dim() == 2 and (
+                isinstance(start, Particles) or isinstance(propagator, ParticleSampling)
+            ):
+                raise ValueError(
+                    f"a mixture {name} (mean `K x D`) needs a Gaussian propagator; for "
+                    "particles pass Particles drawn from the mixture instead"
+                )
+            if start.dim != self.state_dim:
+                raise ValueError(
+                    f"{name} is {start.dim}-dimensional but observations are "
+                    f"{self.state_dim}-dimensional"
+                )
         if self.config.start_states and isinstance(propagator, ParticleSampling):
             raise ValueError(
                 "start_states > 0 needs a Gaussian propagator (the objective's start is a "
@@ -460,10 +478,12 @@ class PILCO:
         self.propagator = propagator
         self.max_horizon = horizon
         self.horizon = min(self.config.initial_horizon or horizon, horizon)
-        self.initial_state = (
-            Particles(initial_state.samples.to(self.dtype))
-            if isinstance(initial_state, Particles)
-            else initial_state.to(self.dtype)
+        self.initial_state = _as_dtype(initial_state, self.dtype)
+        # the objective's start (search_state); p(x_0) itself unless given
+        self.search_initial_state = (
+            self.initial_state
+            if search_initial_state is None
+            else _as_dtype(search_initial_state, self.dtype)
         )
         self.augment = augment
         self.aug_dim = self._aug_dim()
@@ -683,6 +703,9 @@ class PILCO:
     def search_state(self) -> tuple[Gaussian, list[int]]:
         """The start of the policy search's objective (``config.start_states``).
 
+        Its ``p(x_0)`` is :attr:`search_initial_state` (``initial_state`` unless the
+        learner was given another).
+
         Returns:
             ``(p, steps)``: ``p(x_0)`` alone and ``[]`` (``start_states = 0``, or no
             trial yet); else the equal-weight mixture (mean `(1+K) x D`) of ``p(x_0)``
@@ -692,15 +715,15 @@ class PILCO:
         """
         K = self.config.start_states
         if not K or self.best_trial is None:
-            return self.initial_state, []
+            return self.search_initial_state, []
         # 1. the best trial (checkpoints from before the option: the last trial)
         ep = self.episodes[int(self.best_trial.get("episode", -1))]
         T_ep = ep.num_steps
         steps = sorted({round(k * T_ep / (K + 1)) for k in range(1, K + 1)} - {0})
         if not steps:
-            return self.initial_state, []
+            return self.search_initial_state, []
         # 2. its states, each with the same isotropic spread, beside p(x_0)
-        x0 = self.initial_state
+        x0 = self.search_initial_state
         D = self.state_dim
         means = ep.states[steps].to(self.dtype)
         eye = torch.eye(D, dtype=self.dtype)
@@ -715,7 +738,8 @@ class PILCO:
     def objective(self) -> Tensor:
         """``J(theta) / (T+1)``: the predicted expected cost per time step (a scalar),
         with ``config.exploration`` times the cost's standard deviation added per step,
-        from :meth:`search_state` (``p(x_0)`` unless ``config.start_states``); with
+        from :meth:`search_state` (:attr:`search_initial_state`, with
+        ``config.start_states`` the best trial's states beside it); with
         :attr:`past_models` (``config.objective_models``), the mean of that value under
         the current GP and each of them."""
         start = self.search_state()[0]
@@ -765,7 +789,7 @@ class PILCO:
 
         ``restart_init(policy, generator)`` if given; else, for a ``fresh`` start of a
         policy with ``init_from_states`` (RBF networks), centres drawn from the policy's
-        view of ``p(x_0)``; else every parameter perturbed by ``restart_noise``.
+        view of the search's ``p(x_0)`` (:attr:`search_initial_state`); else every parameter perturbed by ``restart_noise``.
         """
         g = torch.Generator().manual_seed(int(self.rng.integers(2**63 - 1)))
         if self.restart_init is not None:
@@ -773,7 +797,8 @@ class PILCO:
             return
         init = getattr(self.policy, "init_from_states", None)
         if fresh and callable(init):
-            z0 = self.initial_state if self.augment is None else self.augment(self.initial_state)
+            x0 = self.search_initial_state
+            z0 = x0 if self.augment is None else self.augment(x0)
             if self.policy_dims is not None:
                 z0 = z0.marginal(self.policy_dims)
             with torch.no_grad():

@@ -193,6 +193,8 @@ class CompassGaitConfig:
             only (0: ``initial_var``); the env's starts, the random rollouts and the
             success test keep ``initial_var``. A wider start asks the search for a
             policy whose walk survives the spread, not only the one trial it has seen.
+            It is the learner's ``search_initial_state``; the predictions recorded
+            before each trial (the learning curve) keep ``initial_var``.
         search_components: with ``search_initial_var``: 0, the objective starts from the
             one Gaussian ``N(mu_0, search_initial_var I)``; ``K > 0``, from the
             equal-weight mixture of ``K`` narrow Gaussians ``N(m_k, initial_var I)``
@@ -927,7 +929,8 @@ def make_learner(config: CompassGaitConfig):
     cfg.validate()
     dtype = torch.float64
     env = make_env(cfg)
-    x0 = search_state(cfg, env.params)
+    x0 = initial_state(cfg, env.params)  # the trials' start, for the predictions
+    search_x0 = search_state(cfg, env.params) if cfg.search_initial_var else None
     prop = _make_propagator(cfg)
     pcfg = PILCOConfig(
         seed=cfg.seed,
@@ -975,6 +978,7 @@ def make_learner(config: CompassGaitConfig):
         policy_dims=[0, 1, 2, 3] if guard is not None or hip else None,
         features=[0, 1, 2, 3, 5] if hip else None,
         absolute_targets=[4] if hip else (),
+        search_initial_state=search_x0,
     )
 
 
