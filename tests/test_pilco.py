@@ -480,6 +480,57 @@ def test_objective_models_average_the_objective_over_the_last_fits(tmp_path):
         make_learner(objective_models=0)
 
 
+def test_trials_per_iteration_apply_each_policy_from_several_starts(tmp_path):
+    """``trials_per_iteration = K``: each iteration's policy runs K trials from their own
+    resets; all their data joins the model; the record averages them; a resumed run is
+    the uninterrupted one."""
+    from torchpilco.pilco import trial_score
+
+    K = 3
+    learner = make_learner(trials_per_iteration=K, **_QUICK)
+    learner.learn(2, checkpoint_dir=tmp_path / "full")
+    trials = [e for e in learner.episodes if not e.random]
+    assert len(learner.episodes) == 1 + 2 * K and len(trials) == 2 * K
+    for i, r in enumerate(learner.records):
+        mine = trials[i * K : (i + 1) * K]
+        assert r["episode_seeds"] == [e.seed for e in mine] and len(set(r["episode_seeds"])) == K
+        assert r["episode_seed"] == mine[0].seed
+        assert not torch.equal(mine[0].states[0], mine[1].states[0])  # their own starts
+        per_trial = [float(e.costs.mean()) for e in mine]
+        assert r["incurred_costs_by_trial"] == per_trial
+        assert r["incurred_cost"] == pytest.approx(np.mean(per_trial), rel=1e-12)
+        scores = [trial_score(e, r["horizon"], None) for e in mine]
+        assert r["trial_scores"] == scores
+        assert r["trial_score"] == pytest.approx(np.mean(scores), rel=1e-12)
+        steps = sum(e.num_steps for e in mine)
+        assert r["data_seconds_after"] - r["data_seconds"] == pytest.approx(steps * learner.dt)
+        torch.testing.assert_close(torch.tensor(r["actual_states"]), mine[0].states)
+    # the second iteration's GP was fitted to every trial of the first
+    assert learner.model.train_inputs.shape[0] == 8 + K * 8  # random rollout + 3 trials
+    # the best trial: the iteration whose trials score lowest on average, its best trial
+    best = learner.best_trial
+    i = best["iteration"] - 1
+    assert best["score"] == min(r["trial_score"] for r in learner.records)
+    assert best["episode"] == 1 + i * K + int(np.argmin(learner.records[i]["trial_scores"]))
+    # resume after one iteration: the same trials and records
+    split = make_learner(trials_per_iteration=K, **_QUICK)
+    split.learn(1, checkpoint_dir=tmp_path / "split")
+    resumed = make_learner(trials_per_iteration=K, **_QUICK)
+    resumed.learn(2, checkpoint_dir=tmp_path / "split", resume=True)
+    for a, b in zip(resumed.episodes, learner.episodes, strict=True):
+        assert torch.equal(a.states, b.states) and torch.equal(a.actions, b.actions)
+    for ra, rb in zip(resumed.records, learner.records, strict=True):
+        for key in (*_SAME, "episode_seeds", "trial_scores"):
+            assert ra[key] == rb[key], key
+    # one trial: the record's lists hold the one trial (PILCO)
+    one = make_learner(**_QUICK)
+    one.learn(1)
+    r = one.records[0]
+    assert r["episode_seeds"] == [r["episode_seed"]] and r["trial_scores"] == [r["trial_score"]]
+    with pytest.raises(ValueError, match="trials_per_iteration"):
+        make_learner(trials_per_iteration=0)
+
+
 # -- crashes ---------------------------------------------------------------------------------
 class Flaky(tp.MomentMatching):
     """Moment matching that breaks down from the ``fail_at``-th rollout on (``once``: only then)."""

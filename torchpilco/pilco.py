@@ -150,6 +150,16 @@ class PILCOConfig:
             the models before it (a small ensemble against model exploitation). Each
             evaluation costs ``M`` rollouts. The predicted cost recorded before each
             trial stays the current GP's.
+        trials_per_iteration: how many times each iteration applies the learned
+            policy, each trial from its own reset (the loop's seeds); every trial's data
+            joins the model (1: PILCO). Where the start varies, the model then sees
+            where the policy goes from several starts, not one. The record's
+            ``incurred_cost`` and ``trial_score`` are the means over the iteration's
+            trials (``incurred_costs_by_trial``, ``trial_scores``, ``episode_seeds``
+            list them; ``actual_states`` and ``episode_seed`` are the first trial's), a
+            ``best_trial`` is an iteration's policy ranked by that mean (its
+            ``episode``, for ``start_states``, the iteration's lowest-scoring trial),
+            and the horizon grows (``horizon_increment``) when every trial lasts it.
         restarts: extra optimisations from perturbed parameters (the best is kept).
         restart_noise: standard deviation of the (absolute) Gaussian perturbation of
             every policy parameter for a restart.
@@ -195,6 +205,7 @@ class PILCOConfig:
     start_states: int = 0
     start_state_var: float = 1e-3
     objective_models: int = 1
+    trials_per_iteration: int = 1
     restarts: int = 0
     restart_noise: float = 0.1
     crash_retries: int = 2
@@ -243,6 +254,10 @@ class PILCOConfig:
             raise ValueError(f"start_state_var must be positive, got {self.start_state_var}")
         if self.objective_models < 1:
             raise ValueError(f"objective_models must be at least 1, got {self.objective_models}")
+        if self.trials_per_iteration < 1:
+            raise ValueError(
+                f"trials_per_iteration must be at least 1, got {self.trials_per_iteration}"
+            )
         if self.crash_retries < 0:
             raise ValueError(f"crash_retries must be non-negative, got {self.crash_retries}")
         if self.stall_restarts < 0:
@@ -1018,15 +1033,17 @@ class PILCO:
         opt = self.optimize_policy()
         # 3. prediction under the policy that will be applied (before the trial)
         pred = self._prediction_arrays()
-        # 4. the trial
-        ep = self.rollout(self.horizon)
-        self.episodes.append(ep)
-        incurred = ep.costs
-        score = trial_score(ep, self.horizon, self.config.termination_cost)
+        # 4. the trial(s), each from its own reset
+        trials = [self.rollout(self.horizon) for _ in range(self.config.trials_per_iteration)]
+        first = len(self.episodes)
+        self.episodes.extend(trials)
+        ep, incurred = trials[0], trials[0].costs
+        scores = [trial_score(e, self.horizon, self.config.termination_cost) for e in trials]
+        score = float(np.mean(scores))
         if self.best_trial is None or score < self.best_trial["score"]:
             self.best_trial = {
                 "iteration": k,
-                "episode": len(self.episodes) - 1,
+                "episode": first + int(np.argmin(scores)),
                 "score": score,
                 "params": _snapshot(params),
             }
@@ -1038,7 +1055,7 @@ class PILCO:
             "num_data": n_data,
             "predicted_cost": float(np.mean(pred["cost_mean"])),
             "predicted_cost_std": float(np.sqrt(np.mean(pred["cost_var"]))),
-            "incurred_cost": float(incurred.mean()),
+            "incurred_cost": float(np.mean([float(e.costs.mean()) for e in trials])),
             "objective_before": opt["objective_before"],
             "objective_after": opt["objective_after"],
             "evaluations": opt["evaluations"],
@@ -1058,6 +1075,9 @@ class PILCO:
             "optimize_seconds": opt["seconds"],
             "seconds": time.perf_counter() - t0,
             "episode_seed": ep.seed,
+            "episode_seeds": [e.seed for e in trials],
+            "trial_scores": scores,
+            "incurred_costs_by_trial": [float(e.costs.mean()) for e in trials],
             "pred_state_mean": pred["state_mean"],
             "pred_state_std": pred["state_std"],
             "pred_cost_mean": pred["cost_mean"],
@@ -1068,8 +1088,8 @@ class PILCO:
         }
         self.records.append(record)
         self.iteration = k
-        # 5. a curriculum: a trial that lasted the whole horizon earns a longer one
-        if self.config.horizon_increment and ep.num_steps == self.horizon:
+        # 5. a curriculum: trials that lasted the whole horizon earn a longer one
+        if self.config.horizon_increment and all(e.num_steps == self.horizon for e in trials):
             self.horizon = min(self.horizon + self.config.horizon_increment, self.max_horizon)
         logger.info(
             "iteration %d: %.1f s of data, predicted cost %.4f, incurred %.4f%s (%.1f s)",

@@ -256,6 +256,9 @@ class CompassGaitConfig:
         objective_models: the GPs the search's objective averages over, the current one
             and the fits of the iterations before it (``PILCOConfig.objective_models``;
             1: the current GP alone).
+        trials_per_iteration: trials of each iteration's policy, each from its own
+            start drawn from ``p(x_0)`` (``PILCOConfig.trials_per_iteration``; 1: PILCO).
+            Every trial's seconds count as data.
         restarts: optimisation restarts per iteration (from the optimised policy with every
             parameter perturbed by ``N(0, restart_noise^2)``; the best is kept).
         restart_noise: see ``restarts``.
@@ -331,6 +334,7 @@ class CompassGaitConfig:
     start_states: int = 0
     start_state_var: float = 1e-3
     objective_models: int = 1
+    trials_per_iteration: int = 1
     restarts: int = 0
     restart_noise: float = 0.3
     fit_max_iter: int = 60
@@ -419,6 +423,7 @@ class CompassGaitConfig:
             "num_basis",
             "test_starts",
             "objective_models",
+            "trials_per_iteration",
         ):
             if not getattr(self, name) >= 1:
                 raise ValueError(f"{name} must be at least 1, got {getattr(self, name)!r}")
@@ -953,6 +958,7 @@ def make_learner(config: CompassGaitConfig):
         start_states=cfg.start_states,
         start_state_var=cfg.start_state_var,
         objective_models=cfg.objective_models,
+        trials_per_iteration=cfg.trials_per_iteration,
         termination_cost=1.0,  # a fall: lying on the ground (trajectory_cost)
         restarts=cfg.restarts,
         restart_noise=cfg.restart_noise,
@@ -1388,10 +1394,14 @@ def _log_walker(rec, learner, iteration: int, config: CompassGaitConfig) -> None
     """The walker's geometry of one iteration's trial into the recording."""
     from walkers.rendering import log_compass_gait_rollout
 
-    trial = [e for e in learner.episodes if not e.random]
-    if iteration - 1 >= len(trial):
+    if iteration > len(learner.records):
         return
-    ro = _replay(learner, trial[iteration - 1])
+    # the iteration's first trial (trials_per_iteration may apply its policy more often)
+    seed = learner.records[iteration - 1]["episode_seed"]
+    trial = next((e for e in learner.episodes if not e.random and e.seed == seed), None)
+    if trial is None:
+        return
+    ro = _replay(learner, trial)
     log_compass_gait_rollout(
         rec,
         ro["states"][:, :4],
