@@ -804,7 +804,8 @@ class PILCO:
 
         ``restart_init(policy, generator)`` if given; else, for a ``fresh`` start of a
         policy with ``init_from_states`` (RBF networks), centres drawn from the policy's
-        view of the search's ``p(x_0)`` (:attr:`search_initial_state`); else every parameter perturbed by ``restart_noise``.
+        view of the search's ``p(x_0)`` (:attr:`search_initial_state`); else every
+        parameter perturbed by ``restart_noise``.
         """
         g = torch.Generator().manual_seed(int(self.rng.integers(2**63 - 1)))
         if self.restart_init is not None:
