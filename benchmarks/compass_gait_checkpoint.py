@@ -127,17 +127,16 @@ def true_costs(
 
 def predicted_costs(learner, model, x0, particles: int, seed: int) -> dict[str, np.ndarray]:
     """`(T+1)` expected costs per step under ``model``: moment matching and particles."""
-    saved_model, saved_prop = learner.model, learner.propagator
+    saved = learner.propagator
     out = {}
     try:
-        learner.model = model
         with torch.no_grad():
             learner.propagator = make_propagator("moment_matching")
-            out["moment_matching"] = learner.predict(initial_state=x0)[1].numpy()
+            out["moment_matching"] = learner.predict(initial_state=x0, model=model)[1].numpy()
             learner.propagator = make_propagator("particles", particles, seed)
-            out["particles"] = learner.predict(initial_state=x0)[1].numpy()
+            out["particles"] = learner.predict(initial_state=x0, model=model)[1].numpy()
     finally:
-        learner.model, learner.propagator = saved_model, saved_prop
+        learner.propagator = saved
     return out
 
 

@@ -463,6 +463,9 @@ def test_objective_models_average_the_objective_over_the_last_fits(tmp_path):
             learner.model = m
             values.append(learner.predict()[1].mean().item())
         learner.model = current
+        # predict(model=...) is the same prediction under another fit
+        for m, v in zip((current, *past), values, strict=True):
+            assert learner.predict(model=m)[1].mean().item() == pytest.approx(v, rel=1e-12)
         assert learner.objective().item() == pytest.approx(np.mean(values), rel=1e-12)
         assert np.ptp(values) > 1e-8  # the fits differ
         rec = learner.predict()[1].mean().item()

@@ -660,23 +660,29 @@ class PILCO:
 
     # -- the objective ------------------------------------------------------------------
     def predict(
-        self, policy: nn.Module | None = None, initial_state: Gaussian | None = None
+        self,
+        policy: nn.Module | None = None,
+        initial_state: Gaussian | None = None,
+        model: GPDynamicsModel | None = None,
     ) -> tuple[list[Gaussian], Tensor, Tensor]:
         """Predicted states and expected costs under the model (differentiable).
 
         Args:
             policy: the policy (default: the learner's).
             initial_state: the start (default: ``p(x_0)``, :attr:`initial_state`).
+            model: the dynamics model (default: the learner's current fit,
+                :attr:`model`; e.g. one of :attr:`past_models`).
 
         Returns:
             ``(states, cost_mean, cost_var)``: the ``T + 1`` state distributions and
             `T+1` tensors ``E[c(x_t)]`` and ``var[c(x_t)]``.
         """
-        if self.model is None:
+        model = self.model if model is None else model
+        if model is None:
             raise RuntimeError("fit the model first (fit_model)")
         policy = self.policy if policy is None else policy
         states = self.propagator.rollout(
-            self.model,
+            model,
             policy,  # type: ignore[arg-type]
             self.initial_state if initial_state is None else initial_state,
             self.horizon,
@@ -759,18 +765,13 @@ class PILCO:
         the current GP and each of them."""
         start = self.search_state()[0]
         b = self.config.exploration
-        current = self.model
         values = []
-        try:
-            for model in [current, *self.past_models]:
-                self.model = model
-                _, mean, var = self.predict(initial_state=start)
-                # below 1e-16 (a near-certain cost, e.g. at x_0) the bonus is flat: sqrt's
-                # slope at 0 would be infinite
-                bonus = b * var.clamp_min(1e-16).sqrt() if b else 0.0
-                values.append((mean + bonus).mean())
-        finally:
-            self.model = current
+        for model in [self.model, *self.past_models]:
+            _, mean, var = self.predict(initial_state=start, model=model)
+            # below 1e-16 (a near-certain cost, e.g. at x_0) the bonus is flat: sqrt's
+            # slope at 0 would be infinite
+            bonus = b * var.clamp_min(1e-16).sqrt() if b else 0.0
+            values.append((mean + bonus).mean())
         return values[0] if len(values) == 1 else torch.stack(values).mean()
 
     # -- optimisation -------------------------------------------------------------------
@@ -1039,6 +1040,7 @@ class PILCO:
         first = len(self.episodes)
         self.episodes.extend(trials)
         ep, incurred = trials[0], trials[0].costs
+        per_trial = [float(e.costs.mean()) for e in trials]
         scores = [trial_score(e, self.horizon, self.config.termination_cost) for e in trials]
         score = float(np.mean(scores))
         if self.best_trial is None or score < self.best_trial["score"]:
@@ -1056,7 +1058,7 @@ class PILCO:
             "num_data": n_data,
             "predicted_cost": float(np.mean(pred["cost_mean"])),
             "predicted_cost_std": float(np.sqrt(np.mean(pred["cost_var"]))),
-            "incurred_cost": float(np.mean([float(e.costs.mean()) for e in trials])),
+            "incurred_cost": float(np.mean(per_trial)),
             "objective_before": opt["objective_before"],
             "objective_after": opt["objective_after"],
             "evaluations": opt["evaluations"],
@@ -1078,7 +1080,7 @@ class PILCO:
             "episode_seed": ep.seed,
             "episode_seeds": [e.seed for e in trials],
             "trial_scores": scores,
-            "incurred_costs_by_trial": [float(e.costs.mean()) for e in trials],
+            "incurred_costs_by_trial": per_trial,
             "pred_state_mean": pred["state_mean"],
             "pred_state_std": pred["state_std"],
             "pred_cost_mean": pred["cost_mean"],
