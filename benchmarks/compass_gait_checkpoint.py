@@ -125,16 +125,17 @@ def true_costs(
     return {"cost": C.mean(0), **out}
 
 
-def predicted_costs(learner, model, x0, particles: int, seed: int) -> dict[str, np.ndarray]:
-    """`(T+1)` expected costs per step under ``model``: moment matching and particles."""
+def predicted_costs(learner, model, particles: int, seed: int) -> dict[str, np.ndarray]:
+    """`(T+1)` expected costs per step under ``model`` from the trials' ``p(x_0)`` (the
+    learner's ``initial_state``, not the search's): moment matching and particles."""
     saved = learner.propagator
     out = {}
     try:
         with torch.no_grad():
             learner.propagator = make_propagator("moment_matching")
-            out["moment_matching"] = learner.predict(initial_state=x0, model=model)[1].numpy()
+            out["moment_matching"] = learner.predict(model=model)[1].numpy()
             learner.propagator = make_propagator("particles", particles, seed)
-            out["particles"] = learner.predict(initial_state=x0, model=model)[1].numpy()
+            out["particles"] = learner.predict(model=model)[1].numpy()
     finally:
         learner.propagator = saved
     return out
@@ -193,9 +194,6 @@ def main(argv=None) -> dict[str, Any]:
             f"the horizon ({learner.horizon * cfg.dt:g} s) is longer than the test's walks "
             f"(test_seconds = {cfg.test_seconds:g})"
         )
-    env = cg.make_env(cfg)
-    x0 = cg.initial_state(cfg, env.unwrapped.params)
-    env.close()
     # 1. the success test, on many starts and on the run's own ten
     true = true_costs(learner, config, args.starts, args.seed_base)
     k, n = int(sum(true["success"])), args.starts
@@ -208,7 +206,7 @@ def main(argv=None) -> dict[str, Any]:
         learner.model = copy.deepcopy(learner.model)
         models["refitted GP"] = learner.fit_model()
     for name, model in models.items():
-        for prop, c in predicted_costs(learner, model, x0, args.particles, cfg.seed).items():
+        for prop, c in predicted_costs(learner, model, args.particles, cfg.seed).items():
             curves[f"{name}: {prop}"] = c
     T = learner.horizon
     row = {
