@@ -237,7 +237,7 @@ def test_checkpoint_diagnosis_of_a_smoke_run(tmp_path):
         assert c[0] == pytest.approx(row["curves"]["true walker"][0], abs=0.05), name
     assert 0 <= row["successes"] <= 3
     assert row["wilson_95"][0] <= row["success_rate"] <= row["wilson_95"][1]
-    # a longer horizon, and the best trial's policy
+    # another horizon (one step), and the best trial's policy
     row = check.main(["--run", str(out), "--starts", "1", "--particles", "10", "--horizon",
                       "0.1", "--policy", "best"])  # fmt: skip
     assert all(len(c) == 2 for c in row["curves"].values())
