@@ -378,8 +378,21 @@ def test_guard_feature_marks_the_heel_strikes():
     X, _ = learner.dataset()
     assert X.shape[1] == 6 and learner.policy_dims == [0, 1, 2, 3]
     torch.testing.assert_close(X[:, 4], aug.points(X[:, :4])[:, 4])
-    with pytest.raises(ValueError, match="guard_feature"):
-        CompassGaitConfig(guard_feature=True).validate()  # left/right
+    # left/right states give the same guard (q_l + q_r = th_st + th_sw, whichever leg
+    # stands); so do their mirror images, and entries after the four (v_hip) do not count
+    lr = cg.walk(
+        make_env(CompassGaitConfig()), None, 5.0, seed=0, swing_torque=cg.reference_controller
+    )
+    ss = torch.as_tensor(lr["states_stance_swing"])
+    x_lr = torch.as_tensor(lr["states"])
+    assert set(lr["stance"]) == {"left", "right"}
+    torch.testing.assert_close(aug.points(x_lr)[:, 4], aug.points(ss)[:, 4])
+    torch.testing.assert_close(aug.points(x_lr[:, list(cg.MIRROR)])[:, 4], aug.points(x_lr)[:, 4])
+    aug5 = cg.guard_augmentation(env.params.gamma, cfg.dt, state_dim=5)
+    x5 = torch.cat([x_lr, torch.randn(len(x_lr), 1)], -1)
+    torch.testing.assert_close(aug5.points(x5), torch.cat([x5, aug.points(x_lr)[:, 4:]], -1))
+    with pytest.raises(ValueError, match="state_dim"):
+        cg.guard_augmentation(env.params.gamma, cfg.dt, state_dim=3)
 
 
 def test_env_of_config():
@@ -581,11 +594,18 @@ def test_hip_speed_learner_sees_five_states():
     model = learner.fit_model()
     assert not model.feature_mask[:, 4].any() and model.feature_mask[:, 5].all()
     assert tiny.state_names[-1] == cg.HIP_SPEED_NAME
-    for term in ("hip_speed", "hip_speed_upright"):
-        with pytest.raises(ValueError, match="do not combine"):
-            CompassGaitConfig(
-                coordinates="stance_swing", guard_feature=True, velocity_term=term
-            ).validate()
+    # with the guard: the GP sees [x_1..4; g; u], the guard of the mirrored legs is the same
+    guarded = cg.make_learner(dataclasses.replace(tiny, guard_feature=True))
+    guarded.episodes = list(learner.episodes)
+    Xg, Yg = guarded.dataset()
+    assert Xg.shape == (2 * n_real, 7) and guarded.policy_dims == [0, 1, 2, 3]
+    torch.testing.assert_close(Xg[:, [0, 1, 2, 3, 4, 6]], X)
+    torch.testing.assert_close(Yg, Y)
+    aug = cg.guard_augmentation(guarded.env.params.gamma, tiny.dt)
+    torch.testing.assert_close(Xg[:, 5], aug.points(X[:, :4])[:, 4])
+    torch.testing.assert_close(Xg[n_real:, 5], Xg[:n_real, 5])
+    model = guarded.fit_model()
+    assert model.feature_mask[:, [0, 1, 2, 3, 5, 6]].all() and not model.feature_mask[:, 4].any()
 
 
 def test_smoke_run_with_the_hip_speed_state(tmp_path):

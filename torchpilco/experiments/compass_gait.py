@@ -268,10 +268,12 @@ class CompassGaitConfig:
             leg; ``walkers.compass_gait.CompassGaitParams.toe_off_impulse``): 0, the
             default, is the hip-actuated walker; Byl and Tedrake's walker, the paper's
             reference for the dynamics, also pushes off.
-        guard_feature: stance/swing coordinates only: the GP also sees the heel-strike
-            guard at the end of the control period, ``g = 2 gamma - th_st - th_sw -
-            dt (dth_st + dth_sw)``, a linear feature of the state (exact moments; the
-            policy still sees the state). See :func:`guard_augmentation`.
+        guard_feature: the GP also sees the heel-strike guard at the end of the
+            control period, ``g = 2 gamma - th_st - th_sw - dt (dth_st + dth_sw)``
+            (in left/right coordinates the same with ``q_l, q_r``: the sum of the two
+            legs' angles does not depend on which is in stance), a linear feature of
+            the state (exact moments; the policy still sees the state). See
+            :func:`guard_augmentation`.
         torque_follows_swing: in left/right coordinates, keep the commanded torque on the
             swing leg through a heel strike inside a control period (as the env's
             stance/swing mode does); False: on the same physical leg (the env's left/right
@@ -376,10 +378,6 @@ class CompassGaitConfig:
             raise ValueError(
                 f"velocity_term must be one of {_VELOCITY_TERMS}, got {self.velocity_term!r}"
             )
-        if self.hip_speed and self.guard_feature:
-            raise ValueError(
-                f"velocity_term={self.velocity_term!r} and guard_feature=True do not combine"
-            )
         if self.policy_parametrization not in ("weights", "targets"):
             raise ValueError(
                 "policy_parametrization must be 'weights' or 'targets', got "
@@ -391,11 +389,6 @@ class CompassGaitConfig:
             raise ValueError(
                 "policy='mirror_rbf' needs coordinates='left_right' (the stance/swing state "
                 "is already the same for either leg)"
-            )
-        if self.guard_feature and self.coordinates != "stance_swing":
-            raise ValueError(
-                "guard_feature=True needs coordinates='stance_swing' (the guard is a "
-                "function of the stance and swing angles)"
             )
         if self.backend not in ("local", "ray"):
             raise ValueError(f"backend must be 'local' or 'ray', got {self.backend!r}")
@@ -968,10 +961,12 @@ def make_learner(config: CompassGaitConfig):
     )
     mirror = cfg.mirror_data and cfg.coordinates == "left_right"
     cls = _mirror_learner_class() if mirror else PILCO
-    guard = guard_augmentation(env.params.gamma, cfg.dt) if cfg.guard_feature else None
-    # with v_hip, no GP and not the policy sees it (the walker's dynamics do not depend
-    # on it); its GP predicts its next value from [x; u]
     hip = cfg.hip_speed
+    D = 5 if hip else 4
+    guard = guard_augmentation(env.params.gamma, cfg.dt, D) if cfg.guard_feature else None
+    # with v_hip, no GP and not the policy sees it (the walker's dynamics do not depend
+    # on it); its GP predicts its next value from [x; u] ([x; g; u] with the guard)
+    gp_inputs = [0, 1, 2, 3, *([5] if guard is not None else []), D + (guard is not None)]
     return cls(
         env,
         make_policy(cfg),
@@ -982,7 +977,7 @@ def make_learner(config: CompassGaitConfig):
         config=pcfg,
         augment=guard,
         policy_dims=[0, 1, 2, 3] if guard is not None or hip else None,
-        features=[0, 1, 2, 3, 5] if hip else None,
+        features=gp_inputs if hip else None,
         absolute_targets=[4] if hip else (),
         search_initial_state=search_x0,
     )
@@ -1058,8 +1053,8 @@ def initial_state(config: CompassGaitConfig, params=None):
     return x0.joint(v_pred)
 
 
-def guard_augmentation(gamma: float, dt: float):
-    """``z = [x; g]`` for stance/swing states, with the guard at the end of the period.
+def guard_augmentation(gamma: float, dt: float, state_dim: int = 4):
+    """``z = [x; g]``, with the heel-strike guard at the end of the control period.
 
     ``g = 2 gamma - th_st - th_sw - dt (dth_st + dth_sw)``: the first-order guess of
     ``2 gamma - th_st - th_sw`` (zero where the legs meet the slope together, a heel
@@ -1071,22 +1066,31 @@ def guard_augmentation(gamma: float, dt: float):
     predictions away from its data are less exploitable (measured in
     docs/compass_gait_experiment.md, *Model bias under the strongest search*; the
     one-step error on the data is unchanged). The map is linear, so ``p(z)`` is exact
-    for a Gaussian state.
+    for a Gaussian state. Left/right states ``[q_l, q_r, dq_l, dq_r]`` give the same
+    ``g`` with ``q_l + q_r = th_st + th_sw`` (the labels swap, the sum does not), so it
+    serves both coordinates and the mirrored data alike.
 
     Args:
         gamma: the slope angle of :mod:`walkers.compass_gait` (rad, positive downhill;
             the experiment's 1 degree uphill is ``-pi/180``).
         dt: the control period (s).
+        state_dim: ``D``, the state's dimension: the four angles and rates first, then
+            any entries ``g`` does not depend on (the hip's speed: 5).
 
     Returns:
-        A :class:`~torchpilco.features.augmentation.FeatureAugmentation` (`4 -> 5`).
+        A :class:`~torchpilco.features.augmentation.FeatureAugmentation` (`D -> D + 1`).
     """
     from torchpilco.features import LinearFeatures
     from torchpilco.features.augmentation import FeatureAugmentation
 
+    if state_dim < 4:
+        raise ValueError(f"state_dim must be at least 4 (angles and rates), got {state_dim}")
     dtype = torch.float64
-    A = torch.tensor([[-1.0, -1.0, -dt, -dt]], dtype=dtype)
-    return FeatureAugmentation(4, LinearFeatures(A, torch.tensor([2.0 * gamma], dtype=dtype)))
+    A = torch.zeros(1, state_dim, dtype=dtype)
+    A[0, :4] = torch.tensor([-1.0, -1.0, -dt, -dt], dtype=dtype)
+    return FeatureAugmentation(
+        state_dim, LinearFeatures(A, torch.tensor([2.0 * gamma], dtype=dtype))
+    )
 
 
 # ----------------------------------------------------------------------------------------
