@@ -17,7 +17,11 @@ this script measures, for its policy (``--policy last``) or its best trial's
    also under the GP refitted to all the checkpoint's data, the model the next search
    would use (a checkpoint's GP is the one its last search used, fitted before that
    trial's data);
-3. ``--png``: the per-step curves as a figure; ``--json``: all numbers.
+3. ``--start-predictions N``: for up to ``N`` of the starts in 1. that walk and ``N``
+   that fall, the true cost per step over the horizon from that very start beside the
+   models' prediction from it (a Gaussian at that state with variance 1e-8, so that the
+   spread is the model's own): does the model tell the starts that fall from the others?
+4. ``--png``: the per-step curves as a figure; ``--json``: all numbers.
 
 Usage::
 
@@ -42,9 +46,12 @@ import numpy as np
 import torch
 
 from torchpilco.cli import build_config
+from torchpilco.distributions import Gaussian
 from torchpilco.experiments import compass_gait as cg
 from torchpilco.experiments import make_propagator, success_interval
 from torchpilco.pilco import CHECKPOINT_FILE
+
+MODEL_KEYS = ("true", "moment_matching", "particles")
 
 
 def load_config(run: str, overrides: dict[str, str]) -> cg.CompassGaitConfig:
@@ -106,13 +113,15 @@ def true_costs(
     Returns:
         ``cost``: the `(T+1)` mean cost per step over the learner's horizon ``T`` (a
         fallen walker pays 1 per missing step), and the per-start lists ``success``,
-        ``steps``, ``distance``, ``fell``.
+        ``steps``, ``distance``, ``fell``, ``time`` (s walked), ``start`` (the state at
+        `t = 0`) and ``start_cost`` (that start's mean cost per step over ``T``).
     """
     cfg = config.effective()
     env = cg.make_env(cfg)
     T = learner.horizon
     C = np.empty((starts, T + 1))
-    out: dict[str, list[Any]] = {"success": [], "steps": [], "distance": [], "fell": []}
+    keys = ("success", "steps", "distance", "fell", "time", "start", "start_cost")
+    out: dict[str, list[Any]] = {k: [] for k in keys}
     act = learner._policy_action
     for i in range(starts):
         w = cg.walk(env, act, cfg.test_seconds, seed=seed_base + i)
@@ -121,6 +130,9 @@ def true_costs(
         out["steps"].append(int(w["num_steps"]))
         out["distance"].append(float(w["distance"]))
         out["fell"].append(bool(w["fell"]))
+        out["time"].append(float(w["time"]))
+        out["start"].append(np.asarray(w["states"][0], dtype=np.float64).tolist())
+        out["start_cost"].append(float(C[i].mean()))
     env.close()
     return {"cost": C.mean(0), **out}
 
@@ -139,6 +151,48 @@ def predicted_costs(learner, model, particles: int, seed: int) -> dict[str, np.n
     finally:
         learner.propagator = saved
     return out
+
+
+def start_predictions(
+    learner, model, true: dict[str, Any], per_group: int, particles: int, seed: int
+) -> list[dict[str, Any]]:
+    """The models' cost per step from single starts of :func:`true_costs`, beside the truth.
+
+    Args:
+        learner: the learner (its policy, cost, horizon).
+        model: the GP to predict with.
+        true: the output of :func:`true_costs`.
+        per_group: how many of the starts that walk, and of those that fall (the first
+            of each, in the order drawn).
+        particles, seed: the particle propagator's size and seed.
+
+    Returns:
+        One row per start: ``index``, ``success``, ``time`` (s walked), ``true`` (its
+        cost per step) and ``moment_matching`` / ``particles``, the predictions from
+        ``N(x_0, 1e-8 I)``.
+    """
+    ok = np.asarray(true["success"], dtype=bool)
+    chosen = [*np.flatnonzero(ok)[:per_group], *np.flatnonzero(~ok)[:per_group]]
+    rows = []
+    for i in chosen:
+        x0 = torch.as_tensor(true["start"][i], dtype=torch.float64)
+        start = Gaussian(x0, 1e-8 * torch.eye(x0.numel(), dtype=torch.float64))
+        saved = learner.initial_state
+        try:
+            learner.initial_state = start
+            pred = predicted_costs(learner, model, particles, seed)
+        finally:
+            learner.initial_state = saved
+        rows.append(
+            {
+                "index": int(i),
+                "success": bool(ok[i]),
+                "time": float(true["time"][i]),
+                "true": float(true["start_cost"][i]),
+                **{k: float(np.mean(v)) for k, v in pred.items()},
+            }
+        )
+    return rows
 
 
 def plot(curves: dict[str, np.ndarray], dt: float, path: str, title: str) -> str:
@@ -174,11 +228,20 @@ def main(argv=None) -> dict[str, Any]:
     ap.add_argument("--horizon", type=float, default=0.0, help="seconds (default: the run's)")
     ap.add_argument("--particles", type=int, default=400)
     ap.add_argument("--refit", action="store_true", help="also the GP refitted to all data")
+    ap.add_argument(
+        "--start-predictions",
+        type=int,
+        default=0,
+        metavar="N",
+        help="the models' prediction from N starts that walk and N that fall",
+    )
     ap.add_argument("--png", default="", help="write the cost curves here")
     ap.add_argument("--json", default="", help="write the numbers here")
     args = ap.parse_args(argv)
     if args.starts < 1:
         raise SystemExit(f"--starts must be positive, got {args.starts}")
+    if args.start_predictions < 0:
+        raise SystemExit(f"--start-predictions must be >= 0, got {args.start_predictions}")
     torch.set_default_dtype(torch.float64)
     over = dict(s.split("=", 1) for s in args.set)
     if args.horizon > 0:
@@ -208,6 +271,13 @@ def main(argv=None) -> dict[str, Any]:
     for name, model in models.items():
         for prop, c in predicted_costs(learner, model, args.particles, cfg.seed).items():
             curves[f"{name}: {prop}"] = c
+    by_start = {
+        name: start_predictions(
+            learner, model, true, args.start_predictions, args.particles, cfg.seed
+        )
+        for name, model in models.items()
+        if args.start_predictions
+    }
     T = learner.horizon
     row = {
         "checkpoint": ck,
@@ -225,6 +295,10 @@ def main(argv=None) -> dict[str, Any]:
         "test_successes": int(test["successes"]),
         "cost_per_step": {name: float(np.mean(c)) for name, c in curves.items()},
         "curves": {name: c.tolist() for name, c in curves.items()},
+        "starts_walked": [bool(v) for v in true["success"]],
+        "starts_time": true["time"],
+        "starts_x0": true["start"],
+        "start_predictions": by_start,
     }
     print(
         f"{ck} (iteration {row['iteration']}, {args.policy} policy, "
@@ -236,6 +310,19 @@ def main(argv=None) -> dict[str, Any]:
     print(f"  expected cost per step over {T * cfg.dt:g} s from p(x_0):")
     for name, v in row["cost_per_step"].items():
         print(f"    {name:34s} {v:.3f}")
+    for name, rows in by_start.items():
+        print(f"  {name} from single starts (cost per step over {T * cfg.dt:g} s):")
+        for label, walked in (("walk", True), ("fall", False)):
+            group = [r for r in rows if r["success"] == walked]
+            if not group:
+                print(f"    starts that {label}: none among the {n}")
+                continue
+            means = {k: np.mean([r[k] for r in group]) for k in group[0] if k in MODEL_KEYS}
+            print(
+                f"    {len(group):3d} starts that {label}: true {means['true']:.3f}, "
+                f"moment matching {means['moment_matching']:.3f}, "
+                f"particles {means['particles']:.3f}"
+            )
     if args.png:
         plot(curves, cfg.dt, args.png, f"iteration {row['iteration']}: {k}/{n} starts walk")
     if args.json:

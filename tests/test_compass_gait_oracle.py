@@ -11,7 +11,9 @@ import numpy as np
 import pytest
 import torch
 
+from torchpilco.distributions import Gaussian
 from torchpilco.experiments import compass_gait as cg
+from torchpilco.experiments import make_propagator
 
 _PATH = os.path.join(os.path.dirname(__file__), "..", "benchmarks", "compass_gait_oracle.py")
 
@@ -211,7 +213,7 @@ def test_checkpoint_diagnosis_of_a_smoke_run(tmp_path):
     cg.run(cfg)
     png, js = tmp_path / "check.png", tmp_path / "check.json"
     argv = ["--run", str(out), "--starts", "3", "--particles", "50", "--refit"]
-    row = check.main([*argv, "--png", str(png), "--json", str(js)])
+    row = check.main([*argv, "--png", str(png), "--json", str(js), "--start-predictions", "2"])
     assert png.stat().st_size > 0 and json.loads(js.read_text())["starts"] == 3
     T = cfg.effective().horizon
     assert set(row["curves"]) == {
@@ -233,6 +235,25 @@ def test_checkpoint_diagnosis_of_a_smoke_run(tmp_path):
     ]
     env.close()
     assert np.mean(row["curves"]["true walker"]) == pytest.approx(np.mean(costs), rel=1e-12)
+    # the single starts: their states and outcomes, and each model's prediction from each
+    assert len(row["starts_x0"]) == 3 and len(row["starts_x0"][0]) == learner.state_dim
+    assert row["starts_walked"] == [bool(v) for v in row["starts_walked"]]
+    walked = sum(row["starts_walked"])
+    learner.propagator = make_propagator("moment_matching")
+    for name in ("checkpoint's GP", "refitted GP"):
+        rows = row["start_predictions"][name]
+        assert len(rows) == min(2, walked) + min(2, 3 - walked)
+        for r in rows:
+            i = r["index"]
+            assert r["success"] == row["starts_walked"][i]
+            assert r["true"] == pytest.approx(costs[i], rel=1e-12)
+            assert r["time"] == row["starts_time"][i]
+        if name == "checkpoint's GP":
+            x0 = torch.tensor(row["starts_x0"][rows[0]["index"]])
+            start = Gaussian(x0, 1e-8 * torch.eye(x0.numel(), dtype=torch.float64))
+            with torch.no_grad():
+                mm = learner.predict(initial_state=start)[1].mean().item()
+            assert rows[0]["moment_matching"] == pytest.approx(mm, rel=1e-10)
     for name, c in row["curves"].items():
         assert c[0] == pytest.approx(row["curves"]["true walker"][0], abs=0.05), name
     assert 0 <= row["successes"] <= 3
