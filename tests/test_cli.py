@@ -93,6 +93,12 @@ def test_compass_gait_study_flags_reach_the_config(capsys):
         cli.main(["cartpole", "--seeds", "0-3", "--show-config"])
     assert err.value.code == 2
     assert "has no field 'seeds'" in capsys.readouterr().err
+    # --branch: a run that goes on from another run's checkpoint
+    assert cli.main(["compass-gait", "--branch", "runs/a/checkpoint_3.pt", "--show-config"]) == 0
+    assert "branch='runs/a/checkpoint_3.pt'" in capsys.readouterr().out
+    with pytest.raises(SystemExit):
+        cli.main(["pendulum", "--branch", "x.pt", "--show-config"])
+    assert "has no field 'branch'" in capsys.readouterr().err
 
 
 def test_parser_errors_exit_with_usage():

@@ -23,6 +23,7 @@ from torchpilco.experiments.compass_gait import (
     run,
     run_study,
 )
+from torchpilco.pilco import checkpoint_name
 
 
 def _tiny(tmp_path, **kw) -> CompassGaitConfig:
@@ -458,6 +459,37 @@ def test_smoke_run_writes_outputs_and_resumes(tmp_path):
                        "state/q_l/upper", "state/q_l/actual", "cost/predicted"):  # fmt: skip
             assert f"iterations/{k:03d}/{entity}".encode() in data, (k, entity)
     assert b"learning_curve/predicted" in data
+
+
+def test_branch_goes_on_from_a_kept_checkpoint(tmp_path):
+    """``keep_checkpoints`` then ``branch``: a run with other settings (particles, the guard
+    input) goes on from the first run's first iteration, with its data and curve."""
+    src = run(_tiny(tmp_path, iterations=2, stop_when_solved=False, recording="none",
+                    keep_checkpoints=True))  # fmt: skip
+    kept = tmp_path / "run" / checkpoint_name(1)
+    assert kept.exists() and (tmp_path / "run" / checkpoint_name(2)).exists()
+    cfg = CompassGaitConfig(
+        out=str(tmp_path / "branch"), smoke=True, progress=False, iterations=2,
+        stop_when_solved=False, recording="none", branch=str(kept),
+        propagator="particles", guard_feature=True,
+    )  # fmt: skip
+    res = run(cfg)
+    assert res.learner.iteration == 2 and len(res.records) == 2
+    first, mine = src.records[0], res.records[0]
+    assert mine["episode_seed"] == first["episode_seed"]
+    assert mine["predicted_cost"] == first["predicted_cost"]
+    assert torch.equal(res.learner.episodes[1].states, src.learner.episodes[1].states)
+    assert res.records[1]["num_data"] > first["num_data"]
+    assert res.learner.model.train_inputs.shape[1] == 6  # refitted with the guard: [x; g; u]
+    out = tmp_path / "branch"
+    assert json.loads((out / "initial_test.json").read_text()) == json.loads(
+        (tmp_path / "run" / "initial_test.json").read_text()
+    )
+    assert json.loads((out / "config.json").read_text())["branch"] == str(kept)
+    with pytest.raises(FileNotFoundError, match="no checkpoint"):
+        run(dataclasses.replace(cfg, out=str(tmp_path / "b2"), branch=str(tmp_path / "no.pt")))
+    with pytest.raises(ValueError, match="branch"):
+        dataclasses.replace(cfg, seeds="0-1").validate()
 
 
 def test_local_study_two_seeds(tmp_path):

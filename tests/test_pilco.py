@@ -22,6 +22,7 @@ from torchpilco.pilco import (
     Episode,
     OptimizationCrash,
     PILCOConfig,
+    checkpoint_name,
     trial_score,
 )
 from torchpilco.policies import LinearPolicy
@@ -73,7 +74,7 @@ class Fence(Integrator):
         return obs, reward, bool(self.state[0] > self.limit), truncated, info
 
 
-def make_learner(propagator=None, seed=0, env=None, **cfg) -> PILCO:
+def make_learner(propagator=None, seed=0, env=None, horizon=8, features=None, **cfg) -> PILCO:
     """A tiny task: drive the integrator from 0 to 1 within 8 steps."""
     env = env or Integrator()
     torch.manual_seed(seed)
@@ -87,7 +88,8 @@ def make_learner(propagator=None, seed=0, env=None, **cfg) -> PILCO:
     defaults.update(cfg)
     config = PILCOConfig(**defaults)
     config.fit.max_iter = 20
-    return PILCO(env, policy, cost, propagator or tp.MomentMatching(), 8, x0, config)
+    prop = propagator or tp.MomentMatching()
+    return PILCO(env, policy, cost, prop, horizon, x0, config, features=features)
 
 
 # -- learning --------------------------------------------------------------------------------
@@ -263,6 +265,51 @@ def test_resume_rejects_another_task(tmp_path):
     other.max_horizon = 5
     with pytest.raises(ValueError, match="horizon"):
         other.resume(tmp_path)
+
+
+def test_branch_goes_on_from_a_kept_checkpoint_under_other_settings(tmp_path):
+    """``keep_checkpoints`` keeps every iteration's checkpoint; a learner with other
+    settings branches from one: data, policy, curve and count carry over, the horizon
+    within its own limits, the GP only where it sees the same inputs, no optimiser state."""
+    src = make_learner(keep_checkpoints=True, **_QUICK)
+    src.learn(2, checkpoint_dir=tmp_path / "a")
+    for k in (0, 1, 2):
+        assert (tmp_path / "a" / checkpoint_name(k)).exists()
+    kept = tmp_path / "a" / checkpoint_name(1)
+    one = torch.load(kept, weights_only=True)
+    assert one["iteration"] == 1 and len(one["episodes"]) == 2
+    assert not (tmp_path / "plain" / checkpoint_name(0)).exists()
+    make_learner(**_QUICK).learn(0, checkpoint_dir=tmp_path / "plain")
+    assert not (tmp_path / "plain" / checkpoint_name(0)).exists()  # off by default
+    # 1. another propagator and a longer horizon limit: the GP is kept, the horizon longer
+    b = make_learner(tp.ParticleSampling(20), horizon=12, **_QUICK)
+    assert b.branch(kept) is b
+    assert b.iteration == 1 and b.horizon == 12 and b.optimizer is None
+    assert [e.seed for e in b.episodes] == [e["seed"] for e in one["episodes"]]
+    for e, saved in zip(b.episodes, one["episodes"], strict=True):
+        assert torch.equal(e.states, saved["states"]) and torch.equal(e.actions, saved["actions"])
+    for key, value in b.policy.state_dict().items():
+        assert torch.equal(value, one["policy"][key])
+    assert b.model is not None and torch.equal(b.model.train_inputs, one["model"]["train_inputs"])
+    assert [r["predicted_cost"] for r in b.records] == [src.records[0]["predicted_cost"]]
+    b.learn(2, checkpoint_dir=tmp_path / "b")
+    assert b.iteration == 2 and len(b.episodes) == 3 and b.records[1]["horizon"] == 12
+    # 2. the horizon: at least the learner's starting one, at most its limit
+    grows = make_learner(horizon=12, initial_horizon=4, horizon_increment=2, **_QUICK)
+    assert grows.branch(kept).horizon == 8
+    assert make_learner(horizon=6, **_QUICK).branch(kept).horizon == 6
+    # 3. a GP that would see other inputs is dropped and fitted afresh; a folder's latest
+    narrow = make_learner(features=[0], **_QUICK).branch(tmp_path / "a")
+    assert narrow.iteration == 2 and narrow.model is None and narrow.past_models == []
+    assert narrow.fit_model().feature_mask.tolist() == [[True, False]]
+    # 4. what does not fit is refused, by name
+    with pytest.raises(ValueError, match="state_dim"):
+        _speed_learner().branch(kept)
+    with pytest.raises(FileNotFoundError, match="no checkpoint"):
+        make_learner().branch(tmp_path / "missing.pt")
+    torch.save({"iteration": 1}, tmp_path / "other.pt")
+    with pytest.raises(ValueError, match="not a checkpoint"):
+        make_learner().branch(tmp_path / "other.pt")
 
 
 # -- exploration --------------------------------------------------------------------------

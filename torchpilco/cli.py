@@ -4,6 +4,7 @@ Usage::
 
     torchpilco cartpole --seed 3 --iterations 5 --out runs/cp3
     torchpilco cartpole --out runs/cp3 --iterations 8 --resume      # continue a run
+    torchpilco compass-gait --out runs/b --branch runs/a/checkpoint_3.pt --propagator particles
     torchpilco pendulum --propagator particles --set num_particles=400 --set horizon=50
     torchpilco list                                                   # the experiments
 
@@ -195,6 +196,12 @@ def _parser() -> argparse.ArgumentParser:
         p.add_argument(
             "--resume", action="store_true", help="continue from the checkpoint in --out"
         )
+        p.add_argument(
+            "--branch",
+            metavar="CHECKPOINT",
+            help="go on from another run's checkpoint under these settings (experiments "
+            "with a 'branch' field)",
+        )
         p.add_argument("--recording", metavar="PATH", help="Rerun .rrd file ('none': no recording)")
         p.add_argument("--out", metavar="DIR", help="output folder (checkpoints, learning curve)")
         p.add_argument(
@@ -269,6 +276,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         "seeds": args.seeds,
         "backend": args.backend,
         "workers": args.workers,
+        "branch": args.branch,
     }
     for key, value in named.items():
         if value is not None:

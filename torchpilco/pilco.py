@@ -57,6 +57,7 @@ import dataclasses
 import logging
 import math
 import os
+import shutil
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -73,12 +74,27 @@ from torchpilco.models.gp_dynamics import FitConfig, GPDynamicsModel, absolute_t
 from torchpilco.propagation.base import Augmentation, Propagator
 from torchpilco.propagation.particles import ParticleSampling
 
-__all__ = ["PILCO", "PILCOConfig", "Episode", "OptimizationCrash", "CHECKPOINT_FILE", "trial_score"]
+__all__ = [
+    "PILCO",
+    "PILCOConfig",
+    "Episode",
+    "OptimizationCrash",
+    "CHECKPOINT_FILE",
+    "checkpoint_name",
+    "trial_score",
+]
 
 logger = logging.getLogger(__name__)
 
 #: the checkpoint's file name inside the checkpoint directory
 CHECKPOINT_FILE = "checkpoint.pt"
+
+
+def checkpoint_name(iteration: int) -> str:
+    """The file name of iteration ``iteration``'s kept checkpoint (``keep_checkpoints``)."""
+    return f"checkpoint_{int(iteration)}.pt"
+
+
 _FORMAT_VERSION = 1
 
 
@@ -182,6 +198,9 @@ class PILCOConfig:
         refit_from_scratch: re-initialise the GP hyper-parameters before each fit
             (PILCO's default is to start from the previous ones).
         progress: show tqdm progress bars for fitting and optimisation.
+        keep_checkpoints: also keep every iteration's checkpoint, as
+            ``checkpoint_<iteration>.pt`` beside ``checkpoint.pt`` (the latest), so
+            that a later run can branch from any of them (:meth:`PILCO.branch`).
         info_state_key: if the env's ``info`` holds the true state under this key, it
             is stored with the episode (for evaluation; learning uses observations).
     """
@@ -214,6 +233,7 @@ class PILCOConfig:
     fit: FitConfig = field(default_factory=FitConfig)
     refit_from_scratch: bool = False
     progress: bool = True
+    keep_checkpoints: bool = False
     info_state_key: str | None = "state"
 
     def validate(self) -> None:
@@ -1282,6 +1302,10 @@ class PILCO:
         tmp = path + ".tmp"
         torch.save(self.state_dict(), tmp)
         os.replace(tmp, path)
+        if self.config.keep_checkpoints:
+            kept = os.path.join(checkpoint_dir, checkpoint_name(self.iteration))
+            shutil.copyfile(path, kept + ".tmp")
+            os.replace(kept + ".tmp", kept)
         curve = {"config": self.config.to_dict(), "dt": self.dt, **self.learning_curve()}
         curve["records"] = [
             {k: v for k, v in r.items() if not isinstance(v, list)} for r in self.records
@@ -1293,20 +1317,7 @@ class PILCO:
         """Restore a :meth:`state_dict` into this learner (same env, policy, cost, ...)."""
         if state.get("format_version") != _FORMAT_VERSION:
             raise ValueError(f"unknown checkpoint format {state.get('format_version')!r}")
-        # a checkpoint from before the horizon could grow holds only ``horizon``
-        for key, mine in (
-            ("max_horizon" if "max_horizon" in state else "horizon", self.max_horizon),
-            ("state_dim", self.state_dim),
-            ("action_dim", self.action_dim),
-        ):
-            if state[key] != mine:
-                raise ValueError(f"checkpoint has {key} = {state[key]} but this learner has {mine}")
-        saved = tuple(state.get("absolute_targets", ()))  # none before the option existed
-        if saved != self.absolute_targets:
-            raise ValueError(
-                f"checkpoint has absolute_targets = {list(saved)} but this learner has "
-                f"{list(self.absolute_targets)}"
-            )
+        self._check_task(state)
         self.iteration = int(state["iteration"])
         self.horizon = int(state["horizon"])
         self.episodes = [Episode(**e) for e in state["episodes"]]
@@ -1336,6 +1347,24 @@ class PILCO:
             )
         )
 
+    def _check_task(self, state: dict[str, Any], horizon: bool = True) -> None:
+        """Raise a ``ValueError`` if ``state`` is of another task (dimensions, value
+        targets, and with ``horizon`` the horizon limit) than this learner's."""
+        # a checkpoint from before the horizon could grow holds only ``horizon``
+        keys = [("state_dim", self.state_dim), ("action_dim", self.action_dim)]
+        if horizon:
+            key = "max_horizon" if "max_horizon" in state else "horizon"
+            keys.insert(0, (key, self.max_horizon))
+        for key, mine in keys:
+            if state[key] != mine:
+                raise ValueError(f"checkpoint has {key} = {state[key]} but this learner has {mine}")
+        saved = tuple(state.get("absolute_targets", ()))  # none before the option existed
+        if saved != self.absolute_targets:
+            raise ValueError(
+                f"checkpoint has absolute_targets = {list(saved)} but this learner has "
+                f"{list(self.absolute_targets)}"
+            )
+
     def _model_from_state(self, m: dict[str, Any]) -> GPDynamicsModel:
         """A GP rebuilt from its ``state_dict`` (training data included), in eval mode."""
         model = GPDynamicsModel(
@@ -1356,6 +1385,77 @@ class PILCO:
         model.load_state_dict(m)
         model.gp.eval()
         return model
+
+    def branch(self, checkpoint: str | os.PathLike) -> PILCO:
+        """Go on from another run's checkpoint under this learner's own settings.
+
+        A resume (:meth:`resume`) needs the learner that wrote the checkpoint; a branch
+        takes its data, policy, best trial, learning curve, iteration count and
+        random-number states into a learner built with other settings (another
+        propagator, objective, horizon limit, GP inputs, ...), for the iterations to
+        come. The rules, where the two differ:
+
+        1. The state and action dimensions and ``absolute_targets`` must be the same
+           (the data would not fit).
+        2. The horizon goes on from the checkpoint's, at least this learner's starting
+           one (``config.initial_horizon``, else ``horizon``) and at most its
+           ``max_horizon``.
+        3. The GP (and ``past_models``) is kept if this learner's GP would see the same
+           inputs (their number and each target's features); else it is dropped, and
+           the next :meth:`fit_model` fits a fresh one to all the data.
+        4. The policy optimiser's state is dropped (it belongs to the old objective).
+
+        Args:
+            checkpoint: a checkpoint file (``checkpoint.pt``, or one kept by
+                ``keep_checkpoints``) or a run's folder (its ``checkpoint.pt``).
+
+        Returns:
+            This learner.
+
+        Raises:
+            FileNotFoundError: no checkpoint there.
+            ValueError: rule 1 is broken, or the file is no checkpoint of this format.
+        """
+        path = os.fspath(checkpoint)
+        if os.path.isdir(path):
+            path = os.path.join(path, CHECKPOINT_FILE)
+        if not os.path.exists(path):
+            raise FileNotFoundError(f"no checkpoint at {path}")
+        state = torch.load(path, weights_only=True)
+        if not isinstance(state, dict) or state.get("format_version") != _FORMAT_VERSION:
+            raise ValueError(f"{path} is not a checkpoint of format {_FORMAT_VERSION}")
+        self._check_task(state, horizon=False)  # 1.
+        start = self.horizon
+        state = dict(state)
+        # 2. the horizon, within this learner's limits
+        state["max_horizon"] = self.max_horizon
+        state["horizon"] = min(self.max_horizon, max(int(state["horizon"]), start))
+        # 4. no optimiser state; 3. the GP only if its inputs are this learner's
+        state["optimizer"] = None
+        model = state["model"]
+        if model is not None and not self._same_gp_inputs(state):
+            logger.info("branch: the GP's inputs differ from this learner's; fitting afresh")
+            state["model"], state["past_models"] = None, []
+        self.load_state_dict(state)
+        logger.info("branched from %s at iteration %d", path, self.iteration)
+        return self
+
+    def _same_gp_inputs(self, state: dict[str, Any]) -> bool:
+        """Whether the GP of ``state`` sees the inputs this learner's GP would see."""
+        saved = state["model"]
+        episodes, self.episodes = self.episodes, [Episode(**e) for e in state["episodes"]]
+        try:
+            X, Y = self.dataset()
+        finally:
+            self.episodes = episodes
+        if tuple(saved["train_inputs"].shape[1:]) != tuple(X.shape[1:]):
+            return False
+        if tuple(saved["train_targets"].shape[1:]) != tuple(Y.shape[1:]):
+            return False
+        mine = GPDynamicsModel(
+            X[:2], Y[:2], features=self.features, absolute_targets=self.absolute_targets
+        ).feature_mask
+        return bool(torch.equal(saved["feature_mask"].to(mine.dtype), mine))
 
     def resume(self, checkpoint_dir: str | os.PathLike) -> PILCO:
         """Load the checkpoint in ``checkpoint_dir`` into this learner and return it.

@@ -171,6 +171,15 @@ class CompassGaitConfig:
         out: output folder (checkpoint, learning curve, figures, summary).
         recording: ``.rrd`` path; ``"auto"``: ``<out>/run.rrd``; ``"none"``: none.
         resume: continue from the checkpoint in ``out``.
+        branch: a checkpoint (a file, e.g. one kept by ``keep_checkpoints``, or a run's
+            folder) to go on from under these settings, when ``out`` holds no checkpoint
+            to resume: its data, policy, learning curve and iteration count, with
+            another propagator, objective, horizon limit or GP inputs
+            (:meth:`~torchpilco.PILCO.branch`; the horizon goes on from the
+            checkpoint's, at least ``initial_horizon_seconds``). ``iterations`` counts
+            the source's iterations too; ``out`` gets the source's random-policy test.
+        keep_checkpoints: keep every iteration's checkpoint in ``out``
+            (``checkpoint_<iteration>.pt``), to branch from later.
         progress: progress bars.
         smoke: a tiny run (a couple of iterations, few optimiser steps) for tests.
         coordinates: ``"left_right"`` (the paper) or ``"stance_swing"``.
@@ -302,6 +311,8 @@ class CompassGaitConfig:
     out: str = "runs/compass_gait"
     recording: str = "auto"
     resume: bool = False
+    branch: str = ""
+    keep_checkpoints: bool = False
     progress: bool = True
     smoke: bool = False
     coordinates: str = "left_right"
@@ -390,6 +401,8 @@ class CompassGaitConfig:
                 "policy='mirror_rbf' needs coordinates='left_right' (the stance/swing state "
                 "is already the same for either leg)"
             )
+        if self.branch and self.seeds:
+            raise ValueError("branch goes on from one run's checkpoint; it takes no seeds")
         if self.backend not in ("local", "ray"):
             raise ValueError(f"backend must be 'local' or 'ray', got {self.backend!r}")
         if len(self.initial_mean) != 4:
@@ -957,6 +970,7 @@ def make_learner(config: CompassGaitConfig):
         restart_noise=cfg.restart_noise,
         fit=FitConfig(max_iter=cfg.fit_max_iter),
         progress=cfg.progress,
+        keep_checkpoints=cfg.keep_checkpoints,
         info_state_key=None,
     )
     mirror = cfg.mirror_data and cfg.coordinates == "left_right"
@@ -1458,16 +1472,22 @@ def run(config: CompassGaitConfig) -> ExperimentResult | StudyResult:
     os.makedirs(cfg.out, exist_ok=True)
     # the settings, before anything runs: an unfinished run's folder says what it is
     write_json(os.path.join(cfg.out, "config.json"), dataclasses.asdict(cfg))
-    # 1. resume: load the checkpoint before the recording is written
+    # 1. resume, or branch: load the checkpoint before the recording is written
+    initial_path = os.path.join(cfg.out, "initial_test.json")
+    saved_initial = initial_path if cfg.resume else ""
     if cfg.resume and os.path.exists(os.path.join(cfg.out, CHECKPOINT_FILE)):
         learner.resume(cfg.out)
+    elif cfg.branch:
+        learner.branch(cfg.branch)
+        source = cfg.branch if os.path.isdir(cfg.branch) else os.path.dirname(cfg.branch)
+        saved_initial = os.path.join(source, "initial_test.json")
     # 2. the random initial policy's test result (Fig. 5's point at 0 s of data)
-    initial_path = os.path.join(cfg.out, "initial_test.json")
-    if cfg.resume and os.path.exists(initial_path):
+    if saved_initial and os.path.exists(saved_initial):
         import json
 
-        with open(initial_path) as f:
+        with open(saved_initial) as f:
             initial = json.load(f)
+        write_json(initial_path, initial)
     else:
         initial = evaluate_policy(_policy_fn(learner), cfg, learner.cost)
         write_json(initial_path, initial)
