@@ -17,10 +17,11 @@ this script measures, for its policy (``--policy last``) or its best trial's
    also under the GP refitted to all the checkpoint's data, the model the next search
    would use (a checkpoint's GP is the one its last search used, fitted before that
    trial's data);
-3. ``--start-predictions N``: for up to ``N`` of the starts in 1. that walk and ``N``
-   that fall, the true cost per step over the horizon from that very start beside the
-   models' prediction from it (a Gaussian at that state with variance 1e-8, so that the
-   spread is the model's own): does the model tell the starts that fall from the others?
+3. ``--start-predictions N``: for up to ``N`` of the starts in 1. that pass the test and
+   ``N`` that fail it (most by a fall), the true cost per step over the horizon from
+   that very start beside the models' prediction from it (a Gaussian at that state with
+   variance 1e-8, so that the spread is the model's own): does the model tell the
+   starts that fail from the others?
 4. ``--png``: the per-step curves as a figure; ``--json``: all numbers.
 
 Usage::
@@ -50,8 +51,6 @@ from torchpilco.distributions import Gaussian
 from torchpilco.experiments import compass_gait as cg
 from torchpilco.experiments import make_propagator, success_interval
 from torchpilco.pilco import CHECKPOINT_FILE
-
-MODEL_KEYS = ("true", "moment_matching", "particles")
 
 
 def load_config(run: str, overrides: dict[str, str]) -> cg.CompassGaitConfig:
@@ -162,8 +161,8 @@ def start_predictions(
         learner: the learner (its policy, cost, horizon).
         model: the GP to predict with.
         true: the output of :func:`true_costs`.
-        per_group: how many of the starts that walk, and of those that fall (the first
-            of each, in the order drawn).
+        per_group: how many of the starts that pass the success test, and of those
+            that fail it (the first of each, in the order drawn).
         particles, seed: the particle propagator's size and seed.
 
     Returns:
@@ -233,7 +232,7 @@ def main(argv=None) -> dict[str, Any]:
         type=int,
         default=0,
         metavar="N",
-        help="the models' prediction from N starts that walk and N that fall",
+        help="the models' prediction from N starts that pass the test and N that fail it",
     )
     ap.add_argument("--png", default="", help="write the cost curves here")
     ap.add_argument("--json", default="", help="write the numbers here")
@@ -312,12 +311,14 @@ def main(argv=None) -> dict[str, Any]:
         print(f"    {name:34s} {v:.3f}")
     for name, rows in by_start.items():
         print(f"  {name} from single starts (cost per step over {T * cfg.dt:g} s):")
-        for label, walked in (("walk", True), ("fall", False)):
+        for label, walked in (("walk", True), ("fail", False)):
             group = [r for r in rows if r["success"] == walked]
             if not group:
                 print(f"    starts that {label}: none among the {n}")
                 continue
-            means = {k: np.mean([r[k] for r in group]) for k in group[0] if k in MODEL_KEYS}
+            means = {
+                k: np.mean([r[k] for r in group]) for k in ("true", "moment_matching", "particles")
+            }
             print(
                 f"    {len(group):3d} starts that {label}: true {means['true']:.3f}, "
                 f"moment matching {means['moment_matching']:.3f}, "

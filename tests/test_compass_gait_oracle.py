@@ -227,17 +227,15 @@ def test_checkpoint_diagnosis_of_a_smoke_run(tmp_path):
     # the true curve: the library's trajectory cost of the same walks, per step
     learner = check.load_learner(check.load_config(str(out), {}), str(out / "checkpoint.pt"))
     env = cg.make_env(cfg.effective())
-    costs = [
-        cg.trajectory_cost(
-            learner.cost, cg.walk(env, learner._policy_action, 10.0, seed=50_000 + i)["states"], T
-        )
-        for i in range(3)
-    ]
+    seconds = cfg.effective().test_seconds  # the script's walks: the success test's
+    walks = [cg.walk(env, learner._policy_action, seconds, seed=50_000 + i) for i in range(3)]
+    costs = [cg.trajectory_cost(learner.cost, w["states"], T) for w in walks]
     env.close()
     assert np.mean(row["curves"]["true walker"]) == pytest.approx(np.mean(costs), rel=1e-12)
     # the single starts: their states and outcomes, and each model's prediction from each
-    assert len(row["starts_x0"]) == 3 and len(row["starts_x0"][0]) == learner.state_dim
-    assert row["starts_walked"] == [bool(v) for v in row["starts_walked"]]
+    assert row["starts_x0"] == [w["states"][0].tolist() for w in walks]
+    assert row["starts_walked"] == [cg.walk_succeeded(w, cfg.effective()) for w in walks]
+    assert row["starts_time"] == [w["time"] for w in walks]
     walked = sum(row["starts_walked"])
     learner.propagator = make_propagator("moment_matching")
     for name in ("checkpoint's GP", "refitted GP"):

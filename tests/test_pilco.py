@@ -278,8 +278,8 @@ def test_branch_goes_on_from_a_kept_checkpoint_under_other_settings(tmp_path):
     kept = tmp_path / "a" / checkpoint_name(1)
     one = torch.load(kept, weights_only=True)
     assert one["iteration"] == 1 and len(one["episodes"]) == 2
-    assert not (tmp_path / "plain" / checkpoint_name(0)).exists()
     make_learner(**_QUICK).learn(0, checkpoint_dir=tmp_path / "plain")
+    assert (tmp_path / "plain" / CHECKPOINT_FILE).exists()
     assert not (tmp_path / "plain" / checkpoint_name(0)).exists()  # off by default
     # 1. another propagator and a longer horizon limit: the GP is kept, the horizon longer
     b = make_learner(tp.ParticleSampling(20), horizon=12, **_QUICK)
