@@ -979,8 +979,11 @@ def make_learner(config: CompassGaitConfig):
     D = 5 if hip else 4
     guard = guard_augmentation(env.params.gamma, cfg.dt, D) if cfg.guard_feature else None
     # with v_hip, no GP and not the policy sees it (the walker's dynamics do not depend
-    # on it); its GP predicts its next value from [x; u] ([x; g; u] with the guard)
-    gp_inputs = [0, 1, 2, 3, *([5] if guard is not None else []), D + (guard is not None)]
+    # on it); its GP predicts its next value from [x_1..4; u], of z = [x; u] (with the
+    # guard [x_1..4; g; u], of z = [x; g; u])
+    gp_inputs = None
+    if hip:
+        gp_inputs = [0, 1, 2, 3, 5] if guard is None else [0, 1, 2, 3, 5, 6]
     return cls(
         env,
         make_policy(cfg),
@@ -991,7 +994,7 @@ def make_learner(config: CompassGaitConfig):
         config=pcfg,
         augment=guard,
         policy_dims=[0, 1, 2, 3] if guard is not None or hip else None,
-        features=gp_inputs if hip else None,
+        features=gp_inputs,
         absolute_targets=[4] if hip else (),
         search_initial_state=search_x0,
     )
