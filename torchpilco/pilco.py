@@ -1441,21 +1441,13 @@ class PILCO:
         return self
 
     def _same_gp_inputs(self, state: dict[str, Any]) -> bool:
-        """Whether the GP of ``state`` sees the inputs this learner's GP would see."""
-        saved = state["model"]
-        episodes, self.episodes = self.episodes, [Episode(**e) for e in state["episodes"]]
-        try:
-            X, Y = self.dataset()
-        finally:
-            self.episodes = episodes
-        if tuple(saved["train_inputs"].shape[1:]) != tuple(X.shape[1:]):
-            return False
-        if tuple(saved["train_targets"].shape[1:]) != tuple(Y.shape[1:]):
-            return False
-        mine = GPDynamicsModel(
-            X[:2], Y[:2], features=self.features, absolute_targets=self.absolute_targets
-        ).feature_mask
-        return bool(torch.equal(saved["feature_mask"].to(mine.dtype), mine))
+        """Whether the GP of ``state`` sees the inputs this learner's GP would see: the
+        same `E x (P+F)` feature mask over ``[z; u]``."""
+        saved = state["model"]["feature_mask"]
+        mine = GPDynamicsModel._feature_mask(
+            self.features, self.state_dim, self.aug_dim + self.action_dim, saved.device
+        )
+        return saved.shape == mine.shape and bool(torch.equal(saved.to(mine.dtype), mine))
 
     def resume(self, checkpoint_dir: str | os.PathLike) -> PILCO:
         """Load the checkpoint in ``checkpoint_dir`` into this learner and return it.
