@@ -1485,14 +1485,15 @@ def run(config: CompassGaitConfig) -> ExperimentResult | StudyResult:
         source = cfg.branch if os.path.isdir(cfg.branch) else os.path.dirname(cfg.branch)
         saved_initial = os.path.join(source, "initial_test.json")
     # 2. the random initial policy's test result (Fig. 5's point at 0 s of data)
-    if saved_initial and os.path.exists(saved_initial):
+    loaded = bool(saved_initial) and os.path.exists(saved_initial)
+    if loaded:
         import json
 
         with open(saved_initial) as f:
             initial = json.load(f)
-        write_json(initial_path, initial)
     else:
         initial = evaluate_policy(_policy_fn(learner), cfg, learner.cost)
+    if not loaded or saved_initial != initial_path:  # a branch copies its source's
         write_json(initial_path, initial)
     path = recording_path(cfg.out, cfg.recording)
     rec = open_recording(path, app_id="torchpilco_compass_gait") if path is not None else None
