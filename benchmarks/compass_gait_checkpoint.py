@@ -136,17 +136,20 @@ def true_costs(
     return {"cost": C.mean(0), **out}
 
 
-def predicted_costs(learner, model, particles: int, seed: int) -> dict[str, np.ndarray]:
-    """`(T+1)` expected costs per step under ``model`` from the trials' ``p(x_0)`` (the
-    learner's ``initial_state``, not the search's): moment matching and particles."""
+def predicted_costs(
+    learner, model, particles: int, seed: int, start: Gaussian | None = None
+) -> dict[str, np.ndarray]:
+    """`(T+1)` expected costs per step under ``model`` from ``start`` (default: the
+    trials' ``p(x_0)``, the learner's ``initial_state``, not the search's): moment
+    matching and particles."""
     saved = learner.propagator
     out = {}
     try:
         with torch.no_grad():
             learner.propagator = make_propagator("moment_matching")
-            out["moment_matching"] = learner.predict(model=model)[1].numpy()
+            out["moment_matching"] = learner.predict(initial_state=start, model=model)[1].numpy()
             learner.propagator = make_propagator("particles", particles, seed)
-            out["particles"] = learner.predict(model=model)[1].numpy()
+            out["particles"] = learner.predict(initial_state=start, model=model)[1].numpy()
     finally:
         learner.propagator = saved
     return out
@@ -176,12 +179,7 @@ def start_predictions(
     for i in chosen:
         x0 = torch.as_tensor(true["start"][i], dtype=torch.float64)
         start = Gaussian(x0, 1e-8 * torch.eye(x0.numel(), dtype=torch.float64))
-        saved = learner.initial_state
-        try:
-            learner.initial_state = start
-            pred = predicted_costs(learner, model, particles, seed)
-        finally:
-            learner.initial_state = saved
+        pred = predicted_costs(learner, model, particles, seed, start)
         rows.append(
             {
                 "index": int(i),
