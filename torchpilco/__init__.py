@@ -18,7 +18,7 @@ from torchpilco.features import (
     TrigFeatures,
     augment_angles,
 )
-from torchpilco.models import FitConfig, GPDynamicsModel
+from torchpilco.models import EventGPDynamicsModel, FitConfig, GPDynamicsModel
 from torchpilco.policies import LinearPolicy, Policy, RBFPolicy, saturate
 from torchpilco.propagation import (
     Linearization,
@@ -35,6 +35,7 @@ __all__ = [
     "ChainFeatures",
     "ConstantCost",
     "Cost",
+    "EventGPDynamicsModel",
     "ExpectedCost",
     "FeatureMap",
     "FitConfig",

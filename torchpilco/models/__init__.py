@@ -1,5 +1,6 @@
 """Dynamics models."""
 
+from torchpilco.models.events import EventGPDynamicsModel
 from torchpilco.models.gp_dynamics import FitConfig, GPDynamicsModel, ModelCache
 
-__all__ = ["FitConfig", "GPDynamicsModel", "ModelCache"]
+__all__ = ["EventGPDynamicsModel", "FitConfig", "GPDynamicsModel", "ModelCache"]

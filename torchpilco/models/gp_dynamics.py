@@ -164,6 +164,8 @@ class GPDynamicsModel(nn.Module):
         n, D = train_inputs.shape
         E = train_targets.shape[1]
         self.input_dim = D
+        # the GPs' own input width (an EventGPDynamicsModel decides one of them itself)
+        self.gp_input_dim = D
         self.output_dim = E
         self.absolute_targets = absolute_target_indices(absolute_targets, E)
         # K's diagonal, built once (read at every step of a rollout); not in state_dict
@@ -266,9 +268,9 @@ class GPDynamicsModel(nn.Module):
     def set_train_data(self, train_inputs: Tensor, train_targets: Tensor) -> None:
         """Replace the training data (hyper-parameters are kept)."""
         _check_data(train_inputs, train_targets)
-        if train_inputs.shape[1] != self.input_dim or train_targets.shape[1] != self.output_dim:
+        if train_inputs.shape[1] != self.gp_input_dim or train_targets.shape[1] != self.output_dim:
             raise ValueError(
-                f"new data must be `n x {self.input_dim}` and `n x {self.output_dim}`, got "
+                f"new data must be `n x {self.gp_input_dim}` and `n x {self.output_dim}`, got "
                 f"{tuple(train_inputs.shape)} and {tuple(train_targets.shape)}"
             )
         self.train_inputs = train_inputs
@@ -428,6 +430,10 @@ class GPDynamicsModel(nn.Module):
             raise ValueError(f"inputs must be `m x {self.input_dim}`, got {tuple(inputs.shape)}")
         if inputs.dtype != self.dtype:
             raise TypeError(f"inputs dtype {inputs.dtype} does not match the model's {self.dtype}")
+        return self._gp_posterior(inputs)
+
+    def _gp_posterior(self, inputs: Tensor) -> tuple[Tensor, Tensor]:
+        """:meth:`posterior` at `m x gp_input_dim` inputs, unchecked."""
         c = self.cache
         k = c.signal_var[:, None, None] * torch.exp(
             -0.5 * _sq_dist(inputs, c.X, c.inv_lengthscale_sq)

@@ -33,7 +33,21 @@ def posterior_mean_jacobian(model: GPDynamicsModel, x: Tensor) -> tuple[Tensor, 
     Returns:
         ``(mean, jacobian, var)``: `E`, `E x D~` (``d m_f / d x~``) and `E`.
         Differentiable with respect to ``x``.
+
+    An :class:`~torchpilco.models.events.EventGPDynamicsModel` is linearised in the
+    regime of ``x`` (its event decided there, a step function, so not differentiated).
     """
+    event_dim = getattr(model, "event_dim", None)
+    if event_dim is not None:
+        e = model.events(x.detach().unsqueeze(0))  # type: ignore[operator]
+        full = torch.cat([x[:event_dim], e, x[event_dim:]])
+        mean, jac, var = _mean_jacobian(model, full)
+        keep = [i for i in range(full.shape[0]) if i != event_dim]
+        return mean, jac[:, keep], var
+    return _mean_jacobian(model, x)
+
+
+def _mean_jacobian(model: GPDynamicsModel, x: Tensor) -> tuple[Tensor, Tensor, Tensor]:
     c = model.cache
     nu = c.X - x  # n x D~
     iL = c.inv_lengthscale_sq

@@ -396,6 +396,11 @@ class MomentMatching(Propagator):
         Returns:
             Prediction with mean `... x E`, cov `... x E x E`, cross_cov `... x D~ x E`.
         """
+        if getattr(model, "points_only", False):
+            raise TypeError(
+                f"{type(model).__name__} predicts at points only (its event input is a step "
+                "function of the state): propagate it with ParticleSampling or Linearization"
+            )
         self._check_input(model, x)
         c = model.cache
         S = 0.5 * (x.cov + x.cov.mT)
