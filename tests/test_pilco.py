@@ -267,6 +267,82 @@ def test_resume_rejects_another_task(tmp_path):
         other.resume(tmp_path)
 
 
+class Wall(Integrator):
+    """The integrator with a wall at 0.5 that throws the state back by 0.4 (an event,
+    counted in ``info["hits"]``, the way a contact sensor would report it)."""
+
+    def step(self, action):
+        u = float(np.clip(np.asarray(action).reshape(-1)[0], -1, 1))
+        new = self.state + self.gain * self.dt * u
+        hit = bool(self.state[0] < 0.5 <= new[0])
+        self.state = new - 0.4 if hit else new
+        return self._obs(), 0.0, False, False, {"state": self.state.copy(), "hits": int(hit)}
+
+
+def _wall_guard(x):
+    return 0.5 - x[..., 0]
+
+
+def test_event_input_is_recorded_learned_and_checkpointed(tmp_path):
+    """``event_key``: the episodes keep the env's events, the GP sees ``[z; e; u]`` and is an
+    EventGPDynamicsModel that decides the event in particle rollouts; resume restores it."""
+    from torchpilco.models.events import EventGPDynamicsModel
+
+    def learner(prop=None, **kw):
+        env = Wall(noise=0.0)
+        torch.manual_seed(0)
+        policy = LinearPolicy(1, 1, max_action=1.0)
+        cost = SaturatingCost(target=torch.tensor([1.0]), weight=torch.tensor([1 / 0.3**2]))
+        x0 = tp.Gaussian(torch.zeros(1), 0.05**2 * torch.eye(1))
+        cfg = PILCOConfig(seed=0, policy_iterations=5, progress=False, event_key="hits",
+                          initial_rollout_steps=60)  # fmt: skip
+        cfg.fit.max_iter = 20
+        args = dict(event_guard=_wall_guard, **kw)
+        return PILCO(env, policy, cost, prop or tp.ParticleSampling(20), 8, x0, cfg, **args)
+
+    lr = learner()
+    assert lr.has_events and lr.gp_input_dim == 3
+    lr.initial_data()
+    ep = lr.episodes[0]
+    replay = Wall(noise=0.0)
+    replay.reset(seed=ep.seed)
+    hits = [replay.step(a.numpy())[4]["hits"] for a in ep.actions]
+    assert ep.events is not None and ep.events.sum() >= 1
+    assert ep.events.tolist() == [float(h) for h in hits]
+    X, Y = lr.dataset()
+    assert X.shape == (60, 3)
+    torch.testing.assert_close(X[:, 1], ep.events)
+    torch.testing.assert_close(X[:, 2], ep.actions[:, 0])
+    lr.learn(1, checkpoint_dir=str(tmp_path / "cp"))
+    assert isinstance(lr.model, EventGPDynamicsModel) and lr.model.event_dim == 1
+    again = learner().resume(tmp_path / "cp")
+    assert isinstance(again.model, EventGPDynamicsModel)
+    zu = torch.tensor([[0.45, 1.0], [0.1, 0.0]])
+    torch.testing.assert_close(again.model.posterior(zu), lr.model.posterior(zu))
+    # the errors name the problem
+    with pytest.raises(ValueError, match="moment matching"):
+        learner(tp.MomentMatching())
+    with pytest.raises(ValueError, match="needs config.event_key"):
+        PILCO(Wall(), LinearPolicy(1, 1), lr.cost, tp.ParticleSampling(20), 8,
+              lr.initial_state, PILCOConfig(progress=False), event_guard=_wall_guard)  # fmt: skip
+    no_key = PILCO(Integrator(), LinearPolicy(1, 1), lr.cost, tp.ParticleSampling(20), 8,
+                   lr.initial_state, PILCOConfig(progress=False, event_key="hits"),
+                   event_guard=_wall_guard)  # fmt: skip
+    with pytest.raises(KeyError, match="hits"):
+        no_key.rollout(3, random=True)
+    # event_key alone records the events, the GP does not see them
+    only = make_learner(propagator=tp.ParticleSampling(20), env=Wall(), event_key="hits")
+    only.initial_data()
+    assert only.episodes[0].events is not None and not only.has_events
+    assert only.dataset()[0].shape[1] == 2
+    # a run recorded without events cannot feed the event input
+    plain = make_learner(propagator=tp.ParticleSampling(20), env=Wall())
+    plain.initial_data()
+    lr.episodes = plain.episodes
+    with pytest.raises(ValueError, match="no events"):
+        lr.dataset()
+
+
 def test_branch_goes_on_from_a_kept_checkpoint_under_other_settings(tmp_path):
     """``keep_checkpoints`` keeps every iteration's checkpoint; a learner with other
     settings branches from one: data, policy, curve and count carry over, the horizon

@@ -70,8 +70,10 @@ from torch import Tensor, nn
 from torchpilco._io import write_json
 from torchpilco.costs.base import Cost
 from torchpilco.distributions import Gaussian, Particles, mixture_moments
+from torchpilco.models.events import EventGPDynamicsModel
 from torchpilco.models.gp_dynamics import FitConfig, GPDynamicsModel, absolute_target_indices
 from torchpilco.propagation.base import Augmentation, Propagator
+from torchpilco.propagation.moment_matching import MomentMatching
 from torchpilco.propagation.particles import ParticleSampling
 
 __all__ = [
@@ -203,6 +205,14 @@ class PILCOConfig:
             that a later run can branch from any of them (:meth:`PILCO.branch`).
         info_state_key: if the env's ``info`` holds the true state under this key, it
             is stored with the episode (for evaluation; learning uses observations).
+        event_key: the env's ``info`` key of a per-step event count (a contact sensor:
+            the compass gait's ``"impacts"``, the heel strikes in the control period).
+            Each episode then stores ``events`` (1 where the count is positive). With
+            the learner's ``event_guard`` the GP is an
+            :class:`~torchpilco.models.events.EventGPDynamicsModel` over ``[z; e; u]``,
+            whose event the guard decides in the rollouts (particles or linearisation;
+            not moment matching); without it the events are only recorded (so that a
+            later run can :meth:`PILCO.branch` from this one with the event input).
     """
 
     seed: int = 0
@@ -235,6 +245,7 @@ class PILCOConfig:
     progress: bool = True
     keep_checkpoints: bool = False
     info_state_key: str | None = "state"
+    event_key: str | None = None
 
     def validate(self) -> None:
         """Raise a ``ValueError`` naming the first bad field."""
@@ -310,6 +321,8 @@ class Episode:
         random: whether the actions were random (an initial rollout).
         seed: the seed the environment was reset with.
         true_states: `(T+1) x D` true states if the env reports them, else None.
+        events: `T` indicators of an event in each control period
+            (``PILCOConfig.event_key``), else None.
     """
 
     states: Tensor
@@ -318,6 +331,7 @@ class Episode:
     random: bool
     seed: int
     true_states: Tensor | None = None
+    events: Tensor | None = None
 
     @property
     def num_steps(self) -> int:
@@ -421,6 +435,10 @@ class PILCO:
             around those the trials start from. The prediction recorded before each
             trial (the learning curve's predicted cost, the recording's bands) stays
             that of ``initial_state``, the distribution the trial starts from.
+        event_guard: the GP also sees the events of ``config.event_key`` (needed): the
+            guard ``g`` of the :class:`~torchpilco.models.events.EventGPDynamicsModel`
+            (states `m x D` to `m` values; an event where it goes from positive to
+            non-positive). ``features`` then index ``[z; e; u]`` (`P + 1 + F` inputs).
 
     Example:
         >>> learner = PILCO(env, policy, cost, tp.MomentMatching(), horizon=40,
@@ -443,9 +461,18 @@ class PILCO:
         restart_init: Callable[[nn.Module, torch.Generator], None] | None = None,
         absolute_targets: Sequence[int] = (),
         search_initial_state: Gaussian | None = None,
+        event_guard: Callable[[Tensor], Tensor] | None = None,
     ) -> None:
         self.config = config or PILCOConfig()
         self.config.validate()
+        if event_guard is not None and self.config.event_key is None:
+            raise ValueError(
+                "event_guard needs config.event_key: the event input is recorded from "
+                "the env's info (and decided by the guard in the rollouts)"
+            )
+        if event_guard is not None and not callable(event_guard):
+            raise TypeError("event_guard must be a callable on states `m x D`")
+        self.event_guard = event_guard
         # 1. the environment's spaces
         from gymnasium import spaces
 
@@ -495,6 +522,12 @@ class PILCO:
             raise ValueError(
                 "start_states > 0 needs a Gaussian propagator (the objective's start is a "
                 "mixture of Gaussians)"
+            )
+        if event_guard is not None and isinstance(propagator, MomentMatching):
+            raise ValueError(
+                "an event input (event_guard) needs particles or the linearisation: "
+                "the event is a step function of the state, which moment matching "
+                "cannot propagate"
             )
         if augment is not None and not isinstance(augment, Augmentation):
             raise TypeError("augment must implement __call__(Gaussian) and points(Tensor)")
@@ -546,6 +579,16 @@ class PILCO:
         self.best_trial: dict[str, Any] | None = None
 
     # -- construction helpers ----------------------------------------------------------
+    @property
+    def has_events(self) -> bool:
+        """Whether the GP sees an event input (an ``event_guard`` was given)."""
+        return self.event_guard is not None
+
+    @property
+    def gp_input_dim(self) -> int:
+        """The GP's inputs: ``[z; u]`` (`P + F`), ``[z; e; u]`` (`P + 1 + F`) with events."""
+        return self.aug_dim + int(self.has_events) + self.action_dim
+
     def _aug_dim(self) -> int:
         if self.augment is None:
             return self.state_dim
@@ -561,7 +604,7 @@ class PILCO:
         features = list(features)
         if features and all(isinstance(i, (int, np.integer)) for i in features):
             features = [list(map(int, features))] * self.state_dim
-        n_in = self.aug_dim + self.action_dim
+        n_in = self.gp_input_dim
         for f in features:
             if any(int(i) < 0 or int(i) >= n_in for i in f):
                 raise ValueError(f"features {list(f)} out of range for the GP's {n_in} inputs")
@@ -581,7 +624,8 @@ class PILCO:
         """The GP's training data from all episodes.
 
         Returns:
-            ``(inputs, targets)``: `n x (P+F)` rows ``[z(x_t); u_t]`` and `n x D`
+            ``(inputs, targets)``: `n x (P+F)` rows ``[z(x_t); u_t]`` (`n x (P+1+F)`
+            rows ``[z(x_t); e_t; u_t]`` with events) and `n x D`
             differences ``x_{t+1} - x_t`` (``x_{t+1}`` in the ``absolute_targets``).
         """
         if not self.episodes:
@@ -594,6 +638,15 @@ class PILCO:
         if self.absolute_targets:
             idx = list(self.absolute_targets)
             Y[:, idx] = xn[:, idx]
+        if self.has_events:
+            events = [e.events for e in self.episodes if e.events is not None]
+            if len(events) != len(self.episodes):
+                raise ValueError(
+                    "an episode holds no events (recorded without config.event_key): the "
+                    "event input cannot be built from it"
+                )
+            es = torch.cat(events).to(z.dtype).unsqueeze(-1)
+            return torch.cat([z, es, us], -1), Y
         return torch.cat([z, us], -1), Y
 
     def _policy_action(self, x: np.ndarray) -> np.ndarray:
@@ -626,6 +679,7 @@ class PILCO:
         has_true = key is not None and isinstance(info, dict) and key in info
         if has_true:
             true_states.append(np.asarray(info[key], np.float64))
+        event_key, events = self.config.event_key, []
         for _ in range(steps):
             if random:
                 a = self.rng.uniform(low, high)
@@ -637,6 +691,13 @@ class PILCO:
             states.append(np.asarray(obs, np.float64))
             if has_true:
                 true_states.append(np.asarray(info.get(key, np.full(self.state_dim, np.nan))))
+            if event_key is not None:
+                if not isinstance(info, dict) or event_key not in info:
+                    raise KeyError(
+                        f"config.event_key is {event_key!r} but the env's info has no such "
+                        "entry (the per-step event count)"
+                    )
+                events.append(float(info[event_key] > 0))
             if terminated or truncated:
                 break
         st = torch.as_tensor(np.stack(states), dtype=self.dtype)
@@ -653,6 +714,7 @@ class PILCO:
             true_states=torch.as_tensor(np.stack(true_states), dtype=self.dtype)
             if has_true
             else None,
+            events=torch.as_tensor(events, dtype=self.dtype) if event_key is not None else None,
         )
 
     # -- model --------------------------------------------------------------------------
@@ -667,9 +729,7 @@ class PILCO:
         if self.model is not None and keep > 0:
             self.past_models = [copy.deepcopy(self.model), *self.past_models][:keep]
         if self.model is None:
-            self.model = GPDynamicsModel(
-                X, Y, features=self.features, absolute_targets=self.absolute_targets
-            )
+            self.model = self._new_model(X, Y, self.features)
         else:
             self.model.set_train_data(X, Y)
             if self.config.refit_from_scratch:
@@ -1365,14 +1425,29 @@ class PILCO:
                 f"{list(self.absolute_targets)}"
             )
 
+    def _new_model(self, X: Tensor, Y: Tensor, features) -> GPDynamicsModel:
+        """The GP of this learner's kind (with an event input if ``has_events``)."""
+        if self.has_events:
+            assert self.event_guard is not None
+            return EventGPDynamicsModel(
+                X,
+                Y,
+                guard=self.event_guard,
+                event_dim=self.aug_dim,
+                features=features,
+                absolute_targets=self.absolute_targets,
+            )
+        return GPDynamicsModel(X, Y, features=features, absolute_targets=self.absolute_targets)
+
     def _model_from_state(self, m: dict[str, Any]) -> GPDynamicsModel:
         """A GP rebuilt from its ``state_dict`` (training data included), in eval mode."""
-        model = GPDynamicsModel(
-            m["train_inputs"],
-            m["train_targets"],
-            features=m["feature_mask"],
-            absolute_targets=self.absolute_targets,
-        )
+        width = m["train_inputs"].shape[1]
+        if width != self.gp_input_dim:
+            raise ValueError(
+                f"checkpoint's GP has {width} inputs but this learner's has "
+                f"{self.gp_input_dim} (with an event input, event_guard: one more)"
+            )
+        model = self._new_model(m["train_inputs"], m["train_targets"], m["feature_mask"])
         # the fit's noise floor is a GreaterThan constraint (a fresh model has a
         # plain Positive one, whose transform ignores a loaded lower bound)
         floor = m.get("gp.likelihood.noise_covar.raw_noise_constraint.lower_bound")
@@ -1442,10 +1517,10 @@ class PILCO:
 
     def _same_gp_inputs(self, state: dict[str, Any]) -> bool:
         """Whether the GP of ``state`` sees the inputs this learner's GP would see: the
-        same `E x (P+F)` feature mask over ``[z; u]``."""
+        same `E x (P+F)` feature mask over ``[z; u]`` (`E x (P+1+F)` over ``[z; e; u]``)."""
         saved = state["model"]["feature_mask"]
         mine = GPDynamicsModel._feature_mask(
-            self.features, self.state_dim, self.aug_dim + self.action_dim, saved.device
+            self.features, self.state_dim, self.gp_input_dim, saved.device
         )
         return saved.shape == mine.shape and bool(torch.equal(saved.to(mine.dtype), mine))
 
