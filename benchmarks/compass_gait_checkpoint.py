@@ -141,15 +141,18 @@ def predicted_costs(
 ) -> dict[str, np.ndarray]:
     """`(T+1)` expected costs per step under ``model`` from ``start`` (default: the
     trials' ``p(x_0)``, the learner's ``initial_state``, not the search's): moment
-    matching and particles."""
+    matching (not for a GP with the strike input, which predicts at points only) and
+    particles."""
     saved = learner.propagator
     out = {}
+    props = [("particles", make_propagator("particles", particles, seed))]
+    if not getattr(model, "points_only", False):
+        props.insert(0, ("moment_matching", make_propagator("moment_matching")))
     try:
         with torch.no_grad():
-            learner.propagator = make_propagator("moment_matching")
-            out["moment_matching"] = learner.predict(initial_state=start, model=model)[1].numpy()
-            learner.propagator = make_propagator("particles", particles, seed)
-            out["particles"] = learner.predict(initial_state=start, model=model)[1].numpy()
+            for name, prop in props:
+                learner.propagator = prop
+                out[name] = learner.predict(initial_state=start, model=model)[1].numpy()
     finally:
         learner.propagator = saved
     return out
@@ -170,8 +173,8 @@ def start_predictions(
 
     Returns:
         One row per start: ``index``, ``success``, ``time`` (s walked), ``true`` (its
-        cost per step) and ``moment_matching`` / ``particles``, the predictions from
-        ``N(x_0, 1e-8 I)``.
+        cost per step) and ``moment_matching`` (not for a points-only GP) / ``particles``,
+        the predictions from ``N(x_0, 1e-8 I)``.
     """
     ok = np.asarray(true["success"], dtype=bool)
     chosen = [*np.flatnonzero(ok)[:per_group], *np.flatnonzero(~ok)[:per_group]]
@@ -314,14 +317,11 @@ def main(argv=None) -> dict[str, Any]:
             if not group:
                 print(f"    starts that {label}: none among the {n}")
                 continue
-            means = {
-                k: np.mean([r[k] for r in group]) for k in ("true", "moment_matching", "particles")
-            }
-            print(
-                f"    {len(group):3d} starts that {label}: true {means['true']:.3f}, "
-                f"moment matching {means['moment_matching']:.3f}, "
-                f"particles {means['particles']:.3f}"
+            keys = [k for k in ("true", "moment_matching", "particles") if k in group[0]]
+            means = ", ".join(
+                f"{k.replace('_', ' ')} {np.mean([r[k] for r in group]):.3f}" for k in keys
             )
+            print(f"    {len(group):3d} starts that {label}: {means}")
     if args.png:
         plot(curves, cfg.dt, args.png, f"iteration {row['iteration']}: {k}/{n} starts walk")
     if args.json:

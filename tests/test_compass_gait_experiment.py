@@ -640,6 +640,56 @@ def test_hip_speed_learner_sees_five_states():
     assert model.feature_mask[:, [0, 1, 2, 3, 5, 6]].all() and not model.feature_mask[:, 4].any()
 
 
+def test_strike_input_records_the_heel_strikes_and_mirrors_them(tmp_path):
+    """``strike_input``: every transition carries the env's heel strikes (``impacts``),
+    the mirrored copy keeps them and flips the torque, and the GP over ``[x; e; u]`` is
+    an EventGPDynamicsModel that decides the strike from :class:`StrikeGuard`."""
+    from torchpilco.models.events import EventGPDynamicsModel
+
+    # not smoke (a 0.3 s rollout): 1 s of random torques, with a strike, and a fast fit
+    tiny = CompassGaitConfig(velocity_term="hip_speed", strike_input=True, fit_max_iter=5,
+                             propagator="particles", progress=False)  # fmt: skip
+    learner = cg.make_learner(tiny)
+    assert learner.has_events and learner.config.event_key == "impacts"
+    learner.initial_data()
+    env = make_env(tiny.effective())
+    for ep in learner.episodes:  # the events are the walker's strikes, period by period
+        env.reset(seed=ep.seed)
+        impacts = [env.step(a.numpy())[4]["impacts"] for a in ep.actions]
+        assert ep.events.tolist() == [float(i > 0) for i in impacts]
+    assert sum(float(ep.events.sum()) for ep in learner.episodes) >= 1
+    X, Y = learner.dataset()
+    n = sum(len(e.actions) for e in learner.episodes)
+    assert X.shape == (2 * n, 7)  # [x (5); e; u]
+    events = torch.cat([e.events for e in learner.episodes])
+    torch.testing.assert_close(X[:n, 5], events)
+    torch.testing.assert_close(X[n:, 5], events)  # a strike is a strike for either leg
+    torch.testing.assert_close(X[n:, 6], -X[:n, 6])
+    plain = cg.make_learner(dataclasses.replace(tiny, strike_input=False))
+    plain.episodes = list(learner.episodes)
+    torch.testing.assert_close(X[:, [0, 1, 2, 3, 4, 6]], plain.dataset()[0])
+    model = learner.fit_model()
+    assert isinstance(model, EventGPDynamicsModel) and model.event_dim == 5
+    assert model.feature_mask[:, [0, 1, 2, 3, 5, 6]].all() and not model.feature_mask[:, 4].any()
+    guard = model.guard
+    assert isinstance(guard, cg.StrikeGuard) and guard.gamma == env.params.gamma
+    q = torch.tensor([[0.2, -0.3, 0.0, 0.0, 0.0]])
+    torch.testing.assert_close(guard(q), torch.tensor([2 * env.params.gamma + 0.1]))
+    with pytest.raises(ValueError, match="strike_input"):
+        dataclasses.replace(tiny, propagator="moment_matching").validate()
+
+
+@pytest.mark.parametrize("propagator", ["particles", "linearization"])
+def test_smoke_run_with_the_strike_input(tmp_path, propagator):
+    cfg = _tiny(tmp_path, strike_input=True, propagator=propagator, recording="none",
+                iterations=1, stop_when_solved=False)  # fmt: skip
+    res = run(cfg)
+    assert res.records and np.isfinite(res.records[-1]["predicted_cost"])
+    again = cg.make_learner(cfg).resume(tmp_path / "run")
+    zu = res.learner.dataset()[0][:5]
+    torch.testing.assert_close(again.model.posterior(zu), res.learner.model.posterior(zu))
+
+
 def test_smoke_run_with_the_hip_speed_state(tmp_path):
     res = run(_tiny(tmp_path, velocity_term="hip_speed", recording="auto"))
     assert res.records and np.isfinite(res.records[-1]["predicted_cost"])

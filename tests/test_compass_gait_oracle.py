@@ -295,3 +295,41 @@ def test_oracle_check_policy_tests_further_starts(oracle):
     assert row["check_interval"] == ref["success_interval"]
     with pytest.raises(SystemExit, match="check-starts"):
         oracle.main(["--check-starts", "-1"])
+
+
+# -- benchmarks/compass_gait_strike_input.py -------------------------------------------------
+
+
+def test_strike_script_labels_the_recorded_strikes_and_branches(tmp_path):
+    """The script's re-simulated strikes are those the run recorded from the env; its
+    labelled checkpoint branches into a run with the strike input; the checkpoint script
+    measures a strike-input run by particles only."""
+    strike = _script("compass_gait_strike_input")
+    check = _script("compass_gait_checkpoint")
+    out = tmp_path / "run"
+    cfg = cg.CompassGaitConfig(
+        out=str(out), progress=False, iterations=1, stop_when_solved=False, recording="none",
+        toe_off_impulse=3.0, initial_random_seconds=1.0, policy_iterations=2, fit_max_iter=5,
+        horizon_seconds=0.5, test_starts=1, success_min=1, test_seconds=0.5,
+    )  # fmt: skip
+    cg.run(cfg)
+    labelled = tmp_path / "events.pt"
+    row = strike.main(["--run", str(out), "--starts", "2", "--seconds", "1", "--fit-iter",
+                       "3", "--write-events", str(labelled)])  # fmt: skip
+    recorded = torch.load(out / "checkpoint.pt", weights_only=True)["episodes"]
+    relabelled = torch.load(labelled, weights_only=True)["episodes"]
+    assert row["worst_match"] < 1e-6 and row["strikes"] >= 1
+    for a, b in zip(recorded, relabelled, strict=True):
+        assert torch.equal(a["events"], b["events"])
+    assert set(row["noise_std"]) == {
+        "without the strike", "with the strike", "with the first-order guess"
+    }  # fmt: skip
+    d = row["decisions"]
+    assert d["hits"] + d["misses"] == d["strikes"] and d["periods"] > 0
+    # branch into the strike input (particles), then the checkpoint script on it
+    res = cg.run(dataclasses.replace(cfg, out=str(tmp_path / "b"), branch=str(labelled),
+                                     strike_input=True, propagator="particles",
+                                     num_particles=20, iterations=2))  # fmt: skip
+    assert res.learner.model.train_inputs.shape[1] == 6  # [x; e; u]
+    row = check.main(["--run", str(tmp_path / "b"), "--starts", "2", "--particles", "20"])
+    assert set(row["curves"]) == {"true walker", "checkpoint's GP: particles"}

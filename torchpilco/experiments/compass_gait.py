@@ -98,7 +98,7 @@ from typing import Any
 
 import numpy as np
 import torch
-from torch import nn
+from torch import Tensor, nn
 
 from torchpilco.distributions import Gaussian, Prediction
 from torchpilco.experiments import (
@@ -283,6 +283,12 @@ class CompassGaitConfig:
             legs' angles does not depend on which is in stance), a linear feature of
             the state (exact moments; the policy still sees the state). See
             :func:`guard_augmentation`.
+        strike_input: the GP also sees whether the control period held a heel strike
+            (the env's ``info["impacts"]``, a contact sensor), and the rollouts decide
+            it from the guard ``2 gamma - q_1 - q_2`` at the state and at the GP's
+            no-strike prediction (:class:`~torchpilco.models.events.EventGPDynamicsModel`,
+            :class:`StrikeGuard`); needs ``propagator="particles"`` or
+            ``"linearization"``.
         torque_follows_swing: in left/right coordinates, keep the commanded torque on the
             swing leg through a heel strike inside a control period (as the env's
             stance/swing mode does); False: on the same physical leg (the env's left/right
@@ -354,6 +360,7 @@ class CompassGaitConfig:
     max_leg_angle: float = math.pi / 2
     toe_off_impulse: float = 0.0
     guard_feature: bool = False
+    strike_input: bool = False
     torque_follows_swing: bool = True
     test_starts: int = 10
     test_seconds: float = 10.0
@@ -464,6 +471,11 @@ class CompassGaitConfig:
             )
         if self.start_states < 0:
             raise ValueError(f"start_states must be non-negative, got {self.start_states}")
+        if self.strike_input and self.propagator == "moment_matching":
+            raise ValueError(
+                "strike_input needs propagator 'particles' or 'linearization' (the strike "
+                "is a step function of the state, which moment matching cannot propagate)"
+            )
         if self.start_states and self.propagator == "particles":
             raise ValueError(
                 "start_states > 0 needs propagator 'moment_matching' or 'linearization'"
@@ -922,10 +934,12 @@ def _mirror_learner_class():
 
         def dataset(self):
             X, Y = super().dataset()
-            # the legs swap; any further entries (v_hip) are the same for either leg
+            # the legs swap; any further entries (v_hip, g, a strike) are the same for
+            # either leg; the torque changes sign
             P = self.aug_dim
+            F = self.gp_input_dim - self.action_dim
             idx = list(MIRROR) + list(range(4, P))
-            Xm = torch.cat([X[:, idx], -X[:, P:]], -1)
+            Xm = torch.cat([X[:, idx], X[:, P:F], -X[:, F:]], -1)
             return torch.cat([X, Xm]), torch.cat([Y, Y[:, idx[: Y.shape[1]]]])
 
     return MirrorDataPILCO
@@ -972,6 +986,8 @@ def make_learner(config: CompassGaitConfig):
         progress=cfg.progress,
         keep_checkpoints=cfg.keep_checkpoints,
         info_state_key=None,
+        # the strikes are recorded always (a run can be branched into strike_input)
+        event_key="impacts",
     )
     mirror = cfg.mirror_data and cfg.coordinates == "left_right"
     cls = _mirror_learner_class() if mirror else PILCO
@@ -981,9 +997,11 @@ def make_learner(config: CompassGaitConfig):
     # with v_hip, no GP and not the policy sees it (the walker's dynamics do not depend
     # on it); its GP predicts its next value from [x_1..4; u], of z = [x; u] (with the
     # guard [x_1..4; g; u], of z = [x; g; u])
+    # (with strike_input [z; e; u]: e at P, u at P + 1)
     gp_inputs = None
     if hip:
-        gp_inputs = [0, 1, 2, 3, 5] if guard is None else [0, 1, 2, 3, 5, 6]
+        P = D + int(guard is not None)
+        gp_inputs = [0, 1, 2, 3, *range(5, P + 1 + int(cfg.strike_input))]
     return cls(
         env,
         make_policy(cfg),
@@ -997,6 +1015,7 @@ def make_learner(config: CompassGaitConfig):
         features=gp_inputs,
         absolute_targets=[4] if hip else (),
         search_initial_state=search_x0,
+        event_guard=StrikeGuard(env.params.gamma) if cfg.strike_input else None,
     )
 
 
@@ -1108,6 +1127,32 @@ def guard_augmentation(gamma: float, dt: float, state_dim: int = 4):
     return FeatureAugmentation(
         state_dim, LinearFeatures(A, torch.tensor([2.0 * gamma], dtype=dtype))
     )
+
+
+class StrikeGuard:
+    """The heel-strike guard ``g(x) = 2 gamma - x_1 - x_2``: zero where both feet touch
+    the slope.
+
+    The guard of :class:`~torchpilco.models.events.EventGPDynamicsModel` with
+    ``strike_input`` (a function object, which pickles for the study's worker processes
+    where a closure would not): a strike ends a control period where ``g`` goes from
+    positive to non-positive (the legs also pass ``g = 0`` at mid-swing, the other way,
+    where the swing foot scuffs through the ground unmodelled). ``x_1 + x_2`` is
+    ``th_st + th_sw`` in stance/swing coordinates and ``q_l + q_r`` in left/right ones.
+
+    Args:
+        gamma: the slope angle of :mod:`walkers.compass_gait` (rad, positive downhill).
+    """
+
+    def __init__(self, gamma: float) -> None:
+        self.gamma = float(gamma)
+
+    def __call__(self, x: Tensor) -> Tensor:
+        """`... x D` states to `...` guard values."""
+        return 2.0 * self.gamma - x[..., 0] - x[..., 1]
+
+    def __repr__(self) -> str:
+        return f"StrikeGuard(gamma={self.gamma!r})"
 
 
 # ----------------------------------------------------------------------------------------
