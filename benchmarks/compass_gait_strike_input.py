@@ -27,7 +27,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import os
 import sys
 from typing import Any
@@ -35,6 +34,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from torchpilco._io import write_json
 from torchpilco.experiments import compass_gait as cg
 from torchpilco.models.events import EventGPDynamicsModel
 from torchpilco.models.gp_dynamics import GPDynamicsModel
@@ -183,8 +183,7 @@ def main(argv=None) -> dict[str, Any]:
         f"strikes): {d['hits']} hits, {d['misses']} misses, {d['false_alarms']} false alarms"
     )
     if args.json:
-        with open(args.json, "w") as f:
-            json.dump(row, f, indent=1)
+        write_json(args.json, row)
     return row
 
 
