@@ -15,6 +15,7 @@ import torch
 from torch import Tensor
 
 from torchpilco.distributions import Gaussian, Prediction
+from torchpilco.models.events import EventGPDynamicsModel
 from torchpilco.propagation.base import Augmentation, PolicyLike, Propagator
 
 if TYPE_CHECKING:
@@ -37,13 +38,11 @@ def posterior_mean_jacobian(model: GPDynamicsModel, x: Tensor) -> tuple[Tensor, 
     An :class:`~torchpilco.models.events.EventGPDynamicsModel` is linearised in the
     regime of ``x`` (its event decided there, a step function, so not differentiated).
     """
-    event_dim = getattr(model, "event_dim", None)
-    if event_dim is not None:
-        e = model.events(x.detach().unsqueeze(0))  # type: ignore[operator]
-        full = torch.cat([x[:event_dim], e, x[event_dim:]])
-        mean, jac, var = _mean_jacobian(model, full)
-        keep = [i for i in range(full.shape[0]) if i != event_dim]
-        return mean, jac[:, keep], var
+    if isinstance(model, EventGPDynamicsModel):
+        k = model.event_dim
+        e = model.events(x.detach().unsqueeze(0))
+        mean, jac, var = _mean_jacobian(model, torch.cat([x[:k], e, x[k:]]))
+        return mean, torch.cat([jac[:, :k], jac[:, k + 1 :]], -1), var
     return _mean_jacobian(model, x)
 
 
