@@ -144,3 +144,6 @@ def test_bad_inputs_are_named():
         model.posterior(torch.zeros(4, 4))
     with pytest.raises(ValueError, match="0 or 1"):
         model.set_train_data(bad, Y)
+    assert torch.equal(model.train_inputs, X)  # refused before the data changed
+    with pytest.raises(ValueError, match="new data must be"):
+        model.set_train_data(X[:, :2], Y)

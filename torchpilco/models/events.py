@@ -109,8 +109,9 @@ class EventGPDynamicsModel(GPDynamicsModel):
 
     def set_train_data(self, train_inputs: Tensor, train_targets: Tensor) -> None:
         """Replace the training data ``[z; e; u]`` (hyper-parameters are kept)."""
+        if train_inputs.dim() == 2 and train_inputs.shape[-1] == self.gp_input_dim:
+            self._check_events(train_inputs[:, self.event_dim])  # before the data change
         super().set_train_data(train_inputs, train_targets)
-        self._check_events(train_inputs[:, self.event_dim])
 
     @torch.no_grad()
     def events(self, inputs: Tensor) -> Tensor:
