@@ -688,6 +688,12 @@ def test_smoke_run_with_the_strike_input(tmp_path, propagator):
     again = cg.make_learner(cfg).resume(tmp_path / "run")
     zu = res.learner.dataset()[0][:5]
     torch.testing.assert_close(again.model.posterior(zu), res.learner.model.posterior(zu))
+    # the guard feature takes the same column: a branch refits, a resume is refused
+    guarded = dataclasses.replace(cfg, strike_input=False, guard_feature=True)
+    with pytest.raises(ValueError, match="has event input"):
+        cg.make_learner(guarded).resume(tmp_path / "run")
+    learner = cg.make_learner(guarded).branch(tmp_path / "run")
+    assert learner.model is None and learner.iteration == 1
 
 
 def test_smoke_run_with_the_hip_speed_state(tmp_path):

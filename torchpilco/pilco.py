@@ -1333,6 +1333,8 @@ class PILCO:
             "state_dim": self.state_dim,
             "action_dim": self.action_dim,
             "absolute_targets": list(self.absolute_targets),
+            # whether the GP's input after z is an event (EventGPDynamicsModel)
+            "event_input": self.has_events,
             "episodes": [e.to_dict() for e in self.episodes],
             "records": self.records,
             "policy": self.policy.state_dict(),
@@ -1384,6 +1386,12 @@ class PILCO:
         self.records = list(state["records"])
         self.policy.load_state_dict(state["policy"])
         self.best_trial = state.get("best_trial")  # none before warm_start existed
+        saved_events = bool(state.get("event_input", False))  # none before events existed
+        if state["model"] is not None and saved_events != self.has_events:
+            raise ValueError(
+                f"checkpoint's GP {'has' if saved_events else 'has no'} event input but this "
+                f"learner's {'has' if self.has_events else 'has not'} (event_guard)"
+            )
         self.model = None if state["model"] is None else self._model_from_state(state["model"])
         # none before objective_models existed
         self.past_models = [self._model_from_state(m) for m in state.get("past_models", [])]
@@ -1517,7 +1525,10 @@ class PILCO:
 
     def _same_gp_inputs(self, state: dict[str, Any]) -> bool:
         """Whether the GP of ``state`` sees the inputs this learner's GP would see: the
-        same `E x (P+F)` feature mask over ``[z; u]`` (`E x (P+1+F)` over ``[z; e; u]``)."""
+        same `E x (P+F)` feature mask over ``[z; u]`` (`E x (P+1+F)` over ``[z; e; u]``),
+        and an event input in both or neither (a guard feature takes the same column)."""
+        if bool(state.get("event_input", False)) != self.has_events:
+            return False
         saved = state["model"]["feature_mask"]
         mine = GPDynamicsModel._feature_mask(
             self.features, self.state_dim, self.gp_input_dim, saved.device
