@@ -36,7 +36,7 @@ import torch
 
 from torchpilco._io import write_json
 from torchpilco.experiments import compass_gait as cg
-from torchpilco.models.events import EventGPDynamicsModel
+from torchpilco.models.events import EventGPDynamicsModel, insert_event
 from torchpilco.models.gp_dynamics import GPDynamicsModel
 from torchpilco.pilco import CHECKPOINT_FILE, Episode
 
@@ -80,13 +80,11 @@ def noise_std(learner, events: torch.Tensor | None, fit_iter: int) -> list[float
     X, Y = learner.dataset()
     P = learner.aug_dim
     feats = learner.features
-    if events is None:
-        model = GPDynamicsModel(X, Y, features=feats, absolute_targets=learner.absolute_targets)
-    else:
-        X = torch.cat([X[:, :P], events.to(X.dtype).unsqueeze(-1), X[:, P:]], -1)
+    if events is not None:
+        X = insert_event(X, events, P)
         if feats is not None:  # the event column joins every target's inputs
             feats = [[i if i < P else i + 1 for i in f] + [P] for f in feats]
-        model = GPDynamicsModel(X, Y, features=feats, absolute_targets=learner.absolute_targets)
+    model = GPDynamicsModel(X, Y, features=feats, absolute_targets=learner.absolute_targets)
     model.fit(max_iter=fit_iter, progress=False)
     return model.noise_var.detach().sqrt().tolist()
 
@@ -126,9 +124,11 @@ def main(argv=None) -> dict[str, Any]:
     X, _ = plain.dataset()
     mirrored = X.shape[0] // n  # 2 with the mirrored copies
     labels = torch.cat([torch.as_tensor(e["events"]) for e in state["episodes"]] * mirrored)
+    # the guard now and its first-order guess at the period's end (guard_feature's)
     x = X[:, :4]
-    g0 = 2 * env.params.gamma - x[:, 0] - x[:, 1]
-    guess = ((g0 > 0) & (g0 - cfg.dt * (x[:, 2] + x[:, 3]) <= 0)).to(X.dtype)
+    g_now = cg.StrikeGuard(env.params.gamma)(x)
+    g_end = cg.guard_augmentation(env.params.gamma, cfg.dt).points(x)[:, 4]
+    guess = ((g_now > 0) & (g_end <= 0)).to(X.dtype)
     noise = {
         "without the strike": noise_std(plain, None, args.fit_iter),
         "with the strike": noise_std(plain, labels, args.fit_iter),
