@@ -19,8 +19,9 @@ PILCO objective: the expected saturating cost summed over a 40-step moment-match
 rollout through the GP and a 50-basis RBF policy (F = 1), forward and forward +
 gradient with respect to the policy parameters, for (D, n) = (4, 200) and (8, 450).
 ``--propagators moment_matching,mm_recompute,mm_keep_q`` sets the default layer (a
-step's ``Q`` kept for the backward pass when it takes at most 16 MiB) beside the one
-that always recomputes ``Q`` and the one that always keeps it;
+step's products of ``Q`` that the gradient needs kept for the backward pass when they
+take at most 16 MiB) beside the one that always recomputes ``Q`` and them there and the
+one that always keeps them;
 ``particles,particles_recompute,particles_keep`` does the same for 500 particles (a
 rollout's GP intermediates kept when they take at most 1 GiB, always recomputed in
 the backward pass, always kept), and ``particles_plain_var`` the default with the
@@ -30,7 +31,7 @@ Usage::
 
     python benchmarks/propagation.py            # the full table (about 10 minutes on 2 cores)
     python benchmarks/propagation.py --quick    # the smallest configuration only
-    python benchmarks/propagation.py --recompute  # the layer without keeping Q (cache_bytes=0)
+    python benchmarks/propagation.py --recompute  # the layer recomputing Q (cache_bytes=0)
 """
 
 from __future__ import annotations
@@ -231,7 +232,7 @@ def objective_worker(
     prop = {
         "moment_matching": tp.MomentMatching(),  # default: Q kept when <= 16 MiB per step
         "mm_recompute": tp.MomentMatching(cache_bytes=0),  # Q recomputed in backward
-        "mm_keep_q": tp.MomentMatching(cache_bytes=2**40),  # Q always kept
+        "mm_keep_q": tp.MomentMatching(cache_bytes=2**40),  # Q's products always kept
         "particles": tp.ParticleSampling(500, seed=0),  # default: kept within 1 GiB
         "particles_recompute": tp.ParticleSampling(500, seed=0, cache_bytes=0),
         "particles_keep": tp.ParticleSampling(500, seed=0, cache_bytes=2**40),
@@ -339,7 +340,7 @@ def main(argv=None) -> None:
     p.add_argument(
         "--recompute",
         action="store_true",
-        help="the layer with cache_bytes=0 (Q always recomputed in backward) in the table",
+        help="the layer with cache_bytes=0 (Q recomputed in the backward pass) in the table",
     )
     p.add_argument("--repeats", type=int, default=3)
     p.add_argument("--memory-only", action="store_true", help=argparse.SUPPRESS)

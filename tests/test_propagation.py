@@ -6,6 +6,7 @@ import pytest
 import torch
 
 import torchpilco as tp
+from torchpilco.propagation import moment_matching as mmod
 from torchpilco.propagation.moment_matching import PairMoments, _pair_moments_plain, se_moments
 from torchpilco.testing import (
     PropagatorTestCase,
@@ -59,6 +60,12 @@ def test_moment_matching_custom_function_equals_plain_autograd(model):
     torch.testing.assert_close(pred.mean, mu, rtol=1e-12, atol=1e-12)
     torch.testing.assert_close(pred.cov, cov, rtol=1e-10, atol=1e-12)
     torch.testing.assert_close(pred.cross_cov, cross, rtol=1e-12, atol=1e-12)
+    # no gradient asked for above (a forward pass of the moments' own products only);
+    # the forward pass that prepares the gradient's products gives the same moments
+    xg = tp.Gaussian(x.mean.clone().requires_grad_(True), x.cov)
+    predg = tp.MomentMatching().predict(model, xg)
+    assert predg.cov.grad_fn is not None
+    torch.testing.assert_close(predg.cov, pred.cov, rtol=1e-11, atol=1e-12)
 
 
 def test_pair_moments_gradcheck(model):
@@ -215,26 +222,34 @@ def test_backward_keeps_no_pair_intermediates(model):
     assert out[0].grad_fn.cache is None
 
 
-def test_cached_q_gives_the_same_gradients(model):
-    """Keeping Q for the backward pass (cache_bytes) changes nothing but the speed."""
+def test_kept_pair_products_give_the_same_gradients(model):
+    """Keeping the pair products for the backward pass (cache_bytes) changes nothing but the speed."""
     x = _input(5)
     c = model.cache
     args = (c.X, c.beta, c.inv_lengthscale_sq, c.signal_var, c.iK)
     g = torch.Generator().manual_seed(3)
     W, w = torch.randn(3, 3, generator=g), torch.randn(3, generator=g)
-    grads = []
-    for cache_bytes in (0, 2**30):
+    grads, values = [], []
+    # kept, recomputed, and recomputed after a forward pass told that no gradient would come
+    for cache_bytes, needs_grad in ((0, True), (2**30, True), (2**30, False)):
         m = x.mean.clone().requires_grad_(True)
         S = x.cov.clone().requires_grad_(True)
-        E2, tr = PairMoments.apply(m, S, *args, cache_bytes)
-        assert (E2.grad_fn.cache is None) == (cache_bytes == 0)
+        E2, tr = PairMoments.apply(m, S, *args, cache_bytes, needs_grad)
+        assert (E2.grad_fn.cache is None) == (cache_bytes == 0 or not needs_grad)
+        values.append((E2, tr))
         grads.append(torch.autograd.grad((E2 * W).sum() + (tr * w).sum(), (m, S)))
-    for a, b in zip(*grads, strict=True):
-        torch.testing.assert_close(a, b, rtol=1e-13, atol=1e-15)
+    for other in (1, 2):
+        for a, b in zip(grads[0], grads[other], strict=True):
+            torch.testing.assert_close(a, b, rtol=1e-13, atol=1e-15)
+        for a, b in zip(values[0], values[other], strict=True):  # other sums' round-off
+            torch.testing.assert_close(a, b, rtol=1e-11, atol=1e-12)
     # too big for the budget: recomputed
     n = c.X.shape[0]
-    E2, _ = PairMoments.apply(x.mean.requires_grad_(True), x.cov, *args, 6 * n * n * 8 - 1)
+    budget = mmod._stats_bytes(1, 3, 5, n)
+    E2, _ = PairMoments.apply(x.mean.requires_grad_(True), x.cov, *args, budget - 1)
     assert E2.grad_fn.cache is None
+    E2, _ = PairMoments.apply(x.mean.requires_grad_(True), x.cov, *args, budget)
+    assert E2.grad_fn.cache is not None
 
 
 @pytest.mark.parametrize("cache_bytes", [0, 2**30], ids=["recompute", "cached"])

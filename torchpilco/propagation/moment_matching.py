@@ -7,11 +7,12 @@ Two implementations of the same math:
 * :class:`MomentMatching` uses :class:`PairMoments`, a custom
   ``torch.autograd.Function`` for the expensive part, ``beta_a^T Q_ab beta_b`` and
   ``tr(iK_a Q_aa)`` over all target pairs, with hand-derived gradients. A step's
-  `E(E+1)/2 x n x n` block ``Q`` is kept for the backward pass only when it is
-  small (``MomentMatching(cache_bytes=...)``); otherwise only ``m`` and ``S`` are
-  saved and the backward pass recomputes ``Q`` chunk by chunk, so that the memory
-  of a ``T``-step rollout grows like ``T x E x n x D~`` instead of
-  ``T x E^2 x n^2``.
+  `E(E+1)/2 x n x n` block ``Q`` never outlives its forward pass: the gradient
+  needs only its products with `n`-vectors and `n x D~` matrices, formed there and
+  kept (`E(E+1)/2 x n x (D~ + 2)` per step) when they fit in
+  ``MomentMatching(cache_bytes=...)``, else recomputed chunk by chunk in the
+  backward pass; so the backward pass makes no `n x n` pass when they are kept, and
+  a ``T``-step rollout's memory grows like ``T x E^2 x n x D~``, not ``T x E^2 x n^2``.
 
 Everything takes a `...` batch of input Gaussians (means `... x D~`), vectorised:
 one call for many initial distributions (a mixture ``p(x_0)``, restarts).
@@ -214,43 +215,121 @@ def _pair_moments_plain(
     return E2.reshape(*batch, E, E), tr.reshape(*batch, E)
 
 
+def _pair_stats(
+    m: Tensor,
+    S: Tensor,
+    X: Tensor,
+    beta: Tensor,
+    iL: Tensor,
+    alpha2: Tensor,
+    iKd: Tensor,
+    a: Tensor,
+    b: Tensor,
+    for_grad: bool = True,
+) -> dict[str, Tensor]:
+    """``Q_ab`` of a chunk of pairs and inputs, reduced to what the moments and their
+    gradient need (math.md Sec. 2).
+
+    ``E2_ab`` and ``tr_a`` and their gradient with respect to ``m`` and ``S`` depend on
+    ``Q`` only through its products with `n`-vectors and `n x D` matrices; these are
+    all formed here, in one pass of ``Q`` per product, so that nothing of size `n x n`
+    outlives the chunk and the backward pass makes no `n x n` pass of its own.
+
+    Args:
+        m: `B x D` input means, S: `B x D x D`, X: `n x D`, beta: `E x n`, iL: `E x D`,
+            alpha2: `E`.
+        iKd: `nd x n x n`, ``iK_a`` of the chunk's diagonal pairs.
+        a, b: `K` target indices of the chunk's pairs, the first ``nd`` diagonal (``a = b``).
+        for_grad: form the products the gradient needs; without, only ``u`` and ``h``
+            (the moments' own, one pass of ``Q`` for each).
+
+    Returns:
+        The small intermediates of :func:`_pair_factors` and, `K x B`-batched,
+        ``u = Q beta_b`` (`n`), ``U = Q (beta_b * nu)`` (`n x D`), ``w = Q^T beta_a``
+        (`n`); for the diagonal pairs (`nd x B`) ``h = (Q * iK_a) 1`` (`n`) and
+        ``H = (Q * iK_a) nu`` (`n x D`).
+    """
+    nd = iKd.shape[0]
+    f = _pair_factors(m, S, X, iL, alpha2, a, b)
+    Q = _q(f)  # K x B x n x n
+    del f["Aaug"], f["Baug"]  # K x B x n x (D + 2): not needed past Q
+    nu = f["nu"]  # B x n x D
+    K, B, n = Q.shape[0], Q.shape[1], Q.shape[-1]
+    D = nu.shape[-1]
+    bb = beta[b][:, None, :, None]  # K x 1 x n x 1
+    if not for_grad:
+        f["u"] = _mv(Q, bb).squeeze(-1)
+        if nd:
+            f["h"] = (Q[:nd].mul_(iKd.unsqueeze(1))).sum(-1)
+        return f
+    # 1. [u, U] = Q [beta_b, beta_b * nu]: one product, 1 + D columns
+    V = torch.cat([bb.expand(K, B, n, 1), bb * nu], -1)
+    Y = _mv(Q, V)
+    f["u"], f["U"] = Y[..., 0], Y[..., 1:]
+    # 2. w = Q^T beta_a; Q_aa is symmetric and beta_a = beta_b there, so w = u
+    w = Y[..., 0].clone()
+    if nd < K:
+        ba = beta[a[nd:]][:, None, None, :].expand(K - nd, B, 1, n)
+        w[nd:] = torch.bmm(ba.reshape(-1, 1, n), Q[nd:].reshape(-1, n, n)).reshape(K - nd, B, n)
+    f["w"] = w
+    # 3. diagonal pairs: (Q_aa * iK_a) [1, nu], in place (Q is not needed after)
+    if nd:
+        QiK = Q[:nd].mul_(iKd.unsqueeze(1))
+        ones = nu.new_ones(B, n, 1)
+        Hy = _mv(QiK, torch.cat([ones, nu], -1).expand(nd, B, n, 1 + D))
+        f["h"], f["H"] = Hy[..., 0], Hy[..., 1:]
+    return f
+
+
+def _stats_bytes(B: int, E: int, D: int, n: int, itemsize: int = 8) -> int:
+    """Bytes of the products :func:`_pair_stats` keeps for `B` inputs, over all pairs."""
+    P = E * (E + 1) // 2
+    return B * (P * (D + 2) + E * (D + 1)) * n * itemsize
+
+
 class PairMoments(torch.autograd.Function):
-    """``(E2, tr) = f(m, S)`` for a fixed GP, with a memory-light analytic backward.
+    """``(E2, tr) = f(m, S)`` for a fixed GP, with an analytic backward that needs no
+    `n x n` pass of its own.
 
     ``E2_ab = beta_a^T Q_ab beta_b`` and ``tr_a = tr(iK_a Q_aa)`` (math.md Sec. 2),
-    for a `...` batch of input Gaussians at once. Forward and backward both loop
-    over chunks of target pairs ``a <= b`` (``Q_ba = Q_ab^T``) and inputs. The
-    `... x E(E+1)/2 x n x n` block of ``Q`` is kept for the backward pass only when
-    it fits in ``cache_bytes``; otherwise nothing of size `n x n` outlives the
-    forward pass and the backward pass recomputes ``Q`` chunk by chunk.
+    for a `...` batch of input Gaussians at once. The forward pass loops over chunks
+    of target pairs ``a <= b`` (``Q_ba = Q_ab^T``) and inputs; from each chunk's ``Q``
+    it keeps only its products with `n`-vectors and `n x D` matrices
+    (:func:`_pair_stats`), from which the backward pass forms the gradient. They take
+    `... x E(E+1)/2 x n x (D + 2)` doubles (and `... x E x n x (D + 1)`); they are kept
+    when they fit in ``cache_bytes``, and otherwise recomputed chunk by chunk in the
+    backward pass (then only ``m`` and ``S`` are saved).
 
     Inputs: ``m`` `... x D`, ``S`` `... x D x D` (symmetrised inside), the model
     tensors ``X`` `n x D`, ``beta`` `E x n`, ``iL`` `E x D`, ``alpha2`` `E`, ``iK``
-    `E x n x n`, which get no gradient, and ``cache_bytes`` (an int).
+    `E x n x n`, which get no gradient, ``cache_bytes`` (an int) and ``needs_grad``
+    (False: no gradient will be asked for, e.g. under ``torch.no_grad()``; the forward
+    pass then forms only the moments' own products, and a backward pass, if one comes
+    after all, recomputes the rest).
     """
 
     @staticmethod
-    def forward(ctx, m, S, X, beta, iL, alpha2, iK, cache_bytes=0):  # type: ignore[override]
+    def forward(ctx, m, S, X, beta, iL, alpha2, iK, cache_bytes=0, needs_grad=True):  # type: ignore[override]
         m2, S2, batch = _flatten(m, S)
         E, n = beta.shape
-        B = m2.shape[0]
+        B, D = m2.shape
         a_all, b_all = _pairs(E, m.device)
         P = a_all.numel()
-        keep = B * P * n * n * m.element_size() <= cache_bytes
+        keep = needs_grad and _stats_bytes(B, E, D, n, m.element_size()) <= cache_bytes
         E2 = torch.zeros(B, E * E, dtype=m.dtype, device=m.device)
         tr = torch.zeros(B, E, dtype=m.dtype, device=m.device)
         cache = []
         for ps, bs in _chunks(P, B, n):
             a, b = a_all[ps], b_all[ps]
-            f = _pair_factors(m2[bs], S2[bs], X, iL, alpha2, a, b)
-            Q = _q(f)  # K x B' x n x n
-            v = _mv(Q, beta[b].unsqueeze(-2).unsqueeze(-1)).squeeze(-1)  # K x B' x n
-            E2[bs, a * E + b] = (beta[a].unsqueeze(-2) * v).sum(-1).mT
             nd = max(0, min(ps.stop, E) - ps.start)  # diagonal pairs: a prefix of the chunk
+            f = _pair_stats(
+                m2[bs], S2[bs], X, beta, iL, alpha2, iK[ps.start : ps.start + nd], a, b, keep
+            )
+            E2[bs, a * E + b] = (beta[a].unsqueeze(-2) * f["u"]).sum(-1).mT
             if nd:
-                tr[bs, ps.start : ps.start + nd] = _frob(Q[:nd], iK[ps.start : ps.start + nd]).mT
+                tr[bs, ps.start : ps.start + nd] = f["h"].sum(-1).mT
             if keep:
-                cache.append((f, Q))
+                cache.append(f)
         E2 = E2.reshape(B, E, E)
         E2 = E2 + torch.triu(E2, 1).mT
         ctx.save_for_backward(m2, S2, X, beta, iL, alpha2, iK)
@@ -278,31 +357,29 @@ class PairMoments(torch.autograd.Function):
         gS = torch.zeros(B, D, D, dtype=m.dtype, device=m.device)
         for k, (ps, bs) in enumerate(_chunks(P, B, n)):
             a, b = a_all[ps], b_all[ps]
+            nd = max(0, min(ps.stop, E) - ps.start)
             if ctx.cache is not None:
-                f, Q = ctx.cache[k]
+                f = ctx.cache[k]
             else:
-                f = _pair_factors(m[bs], S[bs], X, iL, alpha2, a, b)
-                Q = _q(f)
+                f = _pair_stats(
+                    m[bs], S[bs], X, beta, iL, alpha2, iK[ps.start : ps.start + nd], a, b
+                )
             nu, lam, s, Ci, T = f["nu"], f["lam"], f["s"], f["Ci"], f["T"]
             iLa, iLb = f["iLa"], f["iLb"]
-            # 1. P_ij = dL/dlog Q_ij = Q_ij (G_ab beta_ai beta_bj + delta_ab gtr_a iK_a,ij);
-            #    its row and column sums r, c and P nu, from products of Q with vectors
-            ba = G[bs][:, a, b].mT.unsqueeze(-1) * beta[a].unsqueeze(-2)  # K x B' x n
-            bb = beta[b].unsqueeze(-2).unsqueeze(-1)  # K x 1 x n x 1
-            # K x B' x n x (1+D)
-            Y = _mv(Q, torch.cat([bb.expand(*Q.shape[:2], n, 1), bb * nu], -1))
-            r = ba * Y[..., 0]
-            Pnu = ba.unsqueeze(-1) * Y[..., 1:]
-            c = bb.squeeze(-1) * (ba.unsqueeze(-2) @ Q).squeeze(-2)
-            nd = max(0, min(ps.stop, E) - ps.start)
+            # 1. P_ij = dL/dlog Q_ij = Q_ij (G_ab beta_ai beta_bj + delta_ab gtr_a iK_a,ij):
+            #    its row sums r, column sums c and P nu, from the kept products of Q
+            Gk = G[bs][:, a, b].mT.unsqueeze(-1)  # K x B' x 1
+            ba = Gk * beta[a].unsqueeze(-2)  # K x B' x n
+            r = ba * f["u"]
+            Pnu = ba.unsqueeze(-1) * f["U"]
+            c = Gk * beta[b].unsqueeze(-2) * f["w"]
             if nd:
                 # Q_aa and iK_a are symmetric: the row sums are the column sums
-                w = gtr[bs, ps.start : ps.start + nd].mT[..., None, None]  # nd x B' x 1 x 1
-                H = Q[:nd] * (iK[ps.start : ps.start + nd].unsqueeze(1) * w)
-                Hr = H.sum(-1)
+                wt = gtr[bs, ps.start : ps.start + nd].mT.unsqueeze(-1)  # nd x B' x 1
+                Hr = wt * f["h"]
                 r[:nd] += Hr
                 c[:nd] += Hr
-                Pnu[:nd] += _mv(H, nu)
+                Pnu[:nd] += wt.unsqueeze(-1) * f["H"]
             psum = r.sum(-1)  # K x B'
             # 2. zsum = sum_ij P_ij z_ij;  d log Q_ij / dm = z_ij - Lambda_ab T z_ij
             rnu, cnu = (torch.stack([r, c], -2) @ nu).unbind(-2)  # r^T nu, c^T nu
@@ -322,7 +399,7 @@ class PairMoments(torch.autograd.Function):
         # back to the inputs' own shapes (summed over the dimensions they were broadcast in)
         gm = gm.reshape(*ctx.batch, D).sum_to_size(ctx.m_shape)
         gS = gS.reshape(*ctx.batch, D, D).sum_to_size(ctx.S_shape)
-        return gm, gS, None, None, None, None, None, None
+        return gm, gS, None, None, None, None, None, None, None
 
 
 def se_moments(
@@ -372,12 +449,13 @@ class MomentMatching(Propagator):
 
     Args:
         observation_noise: see :class:`~torchpilco.propagation.base.Propagator`.
-        cache_bytes: keep a step's ``Q`` (`... x E(E+1)/2 x n x n` doubles) for the
-            backward pass when it takes at most this many bytes, instead of
-            recomputing it there: faster, at the price of that memory per step of a
-            rollout until the backward pass. The default, 16 MiB, keeps it for the
-            cart-pole (`E = 4`, `n = 200`: 3.2 MB) and recomputes it for the biped
-            (`E = 23`, `n = 450`: 447 MB); 0 always recomputes.
+        cache_bytes: keep a step's products of ``Q`` that the gradient needs
+            (`... x E(E+1)/2 x n x (D~ + 2)` doubles and `... x E x n x (D~ + 1)`)
+            for the backward pass when they take at most this many bytes, instead of
+            recomputing ``Q`` and them there: faster, at the price of that memory per
+            step of a rollout until the backward pass. The default, 16 MiB, keeps
+            them for the cart-pole (`E = 4`, `n = 200`, `D~ = 5`: 0.15 MB) and the
+            issue's `(8, 450)` benchmark (1.7 MB); 0 always recomputes.
     """
 
     def __init__(self, observation_noise: bool = False, cache_bytes: int = 16 * 2**20) -> None:
@@ -407,8 +485,17 @@ class MomentMatching(Propagator):
         # 1. mean and input-output covariance: `E x n x D~` work, plain autograd
         mu, cross, _ = mean_moments(x.mean, S, c.X, c.beta, c.inv_lengthscale_sq, c.signal_var)
         # 2. E2_ab = beta_a^T Q_ab beta_b and tr(iK_a Q_aa): the custom Function
+        needs_grad = torch.is_grad_enabled() and (x.mean.requires_grad or S.requires_grad)
         E2, tr = PairMoments.apply(
-            x.mean, S, c.X, c.beta, c.inv_lengthscale_sq, c.signal_var, c.iK, self.cache_bytes
+            x.mean,
+            S,
+            c.X,
+            c.beta,
+            c.inv_lengthscale_sq,
+            c.signal_var,
+            c.iK,
+            self.cache_bytes,
+            needs_grad,
         )
         # 3. Sigma_ab = E2_ab - mu_a mu_b + delta_ab (alpha_a^2 - tr(iK_a Q_aa))
         cov = E2 - mu.unsqueeze(-1) * mu.unsqueeze(-2) + torch.diag_embed(c.signal_var - tr)
