@@ -696,6 +696,56 @@ def test_smoke_run_with_the_strike_input(tmp_path, propagator):
     assert learner.model is None and learner.iteration == 1
 
 
+def test_phases_run_a_schedule_of_settings_in_one_run(tmp_path):
+    """Each phase continues the last with its own settings; the run's outputs are the last's."""
+    from torchpilco.models.events import EventGPDynamicsModel
+
+    phases = (
+        "1:search_components=2 search_initial_var=1e-3; :propagator=particles strike_input=true"
+    )
+    cfg = _tiny(tmp_path, recording="none", iterations=2, stop_when_solved=False, phases=phases)
+    res = run(cfg)
+    out = tmp_path / "run"
+    assert [r["iteration"] for r in res.records] == [1, 2]
+    with open(out / "phase_1" / "summary.json") as f:
+        first = json.load(f)
+    assert first["iterations"] == 1 and first["config"]["propagator"] == "moment_matching"
+    assert first["config"]["search_components"] == 2 and not first["config"]["strike_input"]
+    with open(out / "summary.json") as f:
+        last = json.load(f)
+    assert last["iterations"] == 2 and last["config"]["propagator"] == "particles"
+    assert last["config"]["strike_input"] and last["config"]["search_components"] == 0
+    assert [p["phase"] for p in last["phases"]] == [1, 2]
+    assert (out / "gait.png").exists() and (out / "learning_curve.png").exists()
+    # the second phase went on from the first's data and policy
+    assert res.records[0]["predicted_cost"] == first["learning_curve"]["predicted"][0]
+    assert isinstance(res.learner.model, EventGPDynamicsModel)
+    # resumed when done: nothing runs again
+    again = run(dataclasses.replace(cfg, resume=True))
+    assert [r["predicted_cost"] for r in again.records] == [
+        r["predicted_cost"] for r in res.records
+    ]
+
+
+@pytest.mark.parametrize(
+    ("phases", "match"),
+    [
+        ("3 propagator=particles", "must look like"),
+        ("2:horizon_seconds=3; 1:horizon_seconds=4", "not after 2"),
+        (":horizon_seconds=3; :horizon_seconds=4", "only the last"),
+        ("x:horizon_seconds=3", "not an integer"),
+        ("2:nonsense=1", "no field 'nonsense'"),
+        ("2:out=elsewhere", "belongs to the whole run"),
+        ("2:horizon_seconds", "expected KEY=VALUE"),
+        ("2:horizon_seconds=abc", "horizon_seconds=abc"),
+        ("2:horizon_seconds=3; :strike_input=true", "phase 2: strike_input needs"),
+    ],
+)
+def test_phases_that_do_not_parse_are_named(phases, match):
+    with pytest.raises(ValueError, match=match):
+        CompassGaitConfig(phases=phases, iterations=6).validate()
+
+
 def test_smoke_run_with_the_hip_speed_state(tmp_path):
     res = run(_tiny(tmp_path, velocity_term="hip_speed", recording="auto"))
     assert res.records and np.isfinite(res.records[-1]["predicted_cost"])

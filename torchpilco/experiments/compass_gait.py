@@ -125,6 +125,7 @@ __all__ = [
     "make_cost",
     "make_env",
     "make_learner",
+    "parse_phases",
     "parse_seeds",
     "plot_learning_curve",
     "reference_controller",
@@ -289,6 +290,15 @@ class CompassGaitConfig:
             no-strike prediction (:class:`~torchpilco.models.events.EventGPDynamicsModel`,
             :class:`StrikeGuard`); needs ``propagator="particles"`` or
             ``"linearization"``.
+        phases: a schedule of settings in one run: ``"END:KEY=VALUE KEY=VALUE; ...;
+            :KEY=VALUE ..."``, phases separated by ``;``, each the last iteration it runs
+            (empty for the last phase: to ``iterations``) and the fields it changes from
+            this configuration. Each phase continues the last by ``branch`` (the GP is
+            refitted when its inputs change) and writes into ``out/phase_K``; the run
+            stops at a success when ``stop_when_solved``, and ``out`` gets the last
+            phase's ``summary.json`` (with the phases added), ``learning_curve.png`` and
+            ``gait.png``. See
+            :func:`parse_phases`.
         torque_follows_swing: in left/right coordinates, keep the commanded torque on the
             swing leg through a heel strike inside a control period (as the env's
             stance/swing mode does); False: on the same physical leg (the env's left/right
@@ -361,6 +371,7 @@ class CompassGaitConfig:
     toe_off_impulse: float = 0.0
     guard_feature: bool = False
     strike_input: bool = False
+    phases: str = ""
     torque_follows_swing: bool = True
     test_starts: int = 10
     test_seconds: float = 10.0
@@ -484,6 +495,8 @@ class CompassGaitConfig:
             raise ValueError(f"workers must be at least 1, got {self.workers}")
         if self.seeds:
             parse_seeds(self.seeds)
+        if self.phases:
+            parse_phases(self)
 
     def effective(self) -> CompassGaitConfig:
         """The configuration that actually runs: ``smoke`` shrinks every expensive part."""
@@ -528,6 +541,111 @@ class CompassGaitConfig:
         """Names of the learner's state entries."""
         names = STATE_NAMES[self.coordinates]
         return (*names, HIP_SPEED_NAME) if self.hip_speed else names
+
+
+#: fields a phase of ``CompassGaitConfig.phases`` may not change (they name the run)
+_RUN_FIELDS = ("out", "branch", "resume", "seeds", "backend", "workers", "phases", "iterations")
+
+
+def parse_phases(config: CompassGaitConfig) -> list[tuple[int, CompassGaitConfig]]:
+    """The phases of ``config.phases``: ``(last iteration, settings)`` per phase.
+
+    ``"3:search_components=5 horizon_seconds=3; 5:warm_start=best_trial;
+    :propagator=particles strike_input=true"`` is three phases: iterations 1-3 with the
+    first settings, 4-5 with the second, then to ``config.iterations`` with the third,
+    each phase's settings those of ``config`` with its own changes (values as for
+    ``--set``).
+
+    Returns:
+        The phases in order, their configurations validated (with ``phases=""``).
+
+    Raises:
+        ValueError: a phase that does not parse, names an unknown field or one of
+            :data:`_RUN_FIELDS`, an end that does not grow, an empty end before the
+            last phase, or a phase whose settings do not validate (named by number).
+    """
+    import typing
+
+    from torchpilco.cli import parse_value
+
+    hints = typing.get_type_hints(CompassGaitConfig)
+    fields = {f.name for f in dataclasses.fields(CompassGaitConfig)}
+    parts = [p.strip() for p in config.phases.split(";") if p.strip()]
+    if not parts:
+        raise ValueError(f"phases: no phase in {config.phases!r}")
+    out: list[tuple[int, CompassGaitConfig]] = []
+    last = 0
+    for k, part in enumerate(parts, 1):
+        end_text, sep, body = part.partition(":")
+        if not sep:
+            raise ValueError(f"phase {k} ({part!r}) must look like 'END:KEY=VALUE ...'")
+        if end_text.strip():
+            try:
+                end = int(end_text)
+            except ValueError:
+                raise ValueError(f"phase {k}: end {end_text!r} is not an integer") from None
+        elif k == len(parts):
+            end = config.iterations
+        else:
+            raise ValueError(f"phase {k}: only the last phase may leave its end empty")
+        if end <= last:
+            raise ValueError(f"phase {k} ends at iteration {end}, not after {last}")
+        values: dict[str, Any] = {}
+        for item in body.split():
+            key, eq, text = item.partition("=")
+            if not eq:
+                raise ValueError(f"phase {k}: expected KEY=VALUE, got {item!r}")
+            if key not in fields:
+                raise ValueError(f"phase {k}: CompassGaitConfig has no field {key!r}")
+            if key in _RUN_FIELDS:
+                raise ValueError(f"phase {k}: {key!r} belongs to the whole run, not a phase")
+            try:
+                values[key] = parse_value(text, hints[key])
+            except (TypeError, ValueError) as err:
+                raise ValueError(f"phase {k}: {key}={text}: {err}") from None
+        phase = dataclasses.replace(config, phases="", iterations=end, **values)
+        try:
+            phase.validate()
+        except ValueError as err:
+            raise ValueError(f"phase {k}: {err}") from None
+        out.append((end, phase))
+        last = end
+    return out
+
+
+def _run_phases(config: CompassGaitConfig) -> ExperimentResult:
+    """:func:`run` for a configuration with ``phases``: each phase a branch of the last."""
+    import shutil
+
+    from torchpilco.pilco import CHECKPOINT_FILE
+
+    phases = parse_phases(config)
+    os.makedirs(config.out, exist_ok=True)
+    write_json(os.path.join(config.out, "config.json"), dataclasses.asdict(config))
+    source = config.branch
+    result: ExperimentResult | None = None
+    done: list[dict[str, Any]] = []
+    out = config.out
+    for k, (end, phase) in enumerate(phases, 1):
+        out = os.path.join(config.out, f"phase_{k}")
+        logger.info("phase %d of %d: to iteration %d, in %s", k, len(phases), end, out)
+        cfg = dataclasses.replace(phase, out=out, branch=source)
+        res = run(cfg)
+        assert isinstance(res, ExperimentResult)
+        result = res
+        done.append({"phase": k, "end": end, "out": out, "solved": res.solved})
+        if res.solved and config.stop_when_solved:
+            break
+        source = os.path.join(out, CHECKPOINT_FILE)
+    assert result is not None
+    # the last phase's outputs are the run's (its records hold every phase's iterations)
+    for name in ("learning_curve.png", "gait.png"):
+        path = os.path.join(out, name)
+        if os.path.exists(path):
+            shutil.copyfile(path, os.path.join(config.out, name))
+    result.summary["phases"] = done
+    write_json(os.path.join(config.out, "summary.json"), result.summary)
+    return result
 
 
 def parse_seeds(text: str | Sequence[int]) -> list[int]:
@@ -1509,6 +1627,8 @@ def run(config: CompassGaitConfig) -> ExperimentResult | StudyResult:
     if config.seeds:
         return run_study(config, parse_seeds(config.seeds), config.backend, config.workers)
     config.validate()
+    if config.phases:
+        return _run_phases(config)
     cfg = config.effective()
     torch.set_num_threads(max(1, int(cfg.torch_threads)))
     torch.set_default_dtype(torch.float64)
