@@ -746,6 +746,21 @@ def test_phases_that_do_not_parse_are_named(phases, match):
         CompassGaitConfig(phases=phases, iterations=6).validate()
 
 
+def test_the_shipped_walk_walks(tmp_path):
+    """benchmarks/data/compass_gait_walk: the 8/10 walk the strike-input command starts from."""
+    root = os.path.join(os.path.dirname(__file__), "..", "benchmarks", "data", "compass_gait_walk")
+    with open(os.path.join(root, "config.json")) as f:
+        settings = json.load(f)
+    settings["initial_mean"] = tuple(settings["initial_mean"])
+    cfg = CompassGaitConfig(**{**settings, "out": str(tmp_path), "branch": "", "progress": False})
+    learner = cg.make_learner(cfg).branch(os.path.join(root, "checkpoint_5.pt"))
+    assert learner.iteration == 5 and math.isclose(learner.data_seconds, 21.9)
+    assert all(ep.events is not None for ep in learner.episodes)  # branchable into strike_input
+    with torch.no_grad():
+        test = evaluate_policy(cg._policy_fn(learner), cfg, learner.cost)
+    assert test["successes"] >= 7, test["successes"]  # 8 on the machine that made it
+
+
 def test_smoke_run_with_the_hip_speed_state(tmp_path):
     res = run(_tiny(tmp_path, velocity_term="hip_speed", recording="auto"))
     assert res.records and np.isfinite(res.records[-1]["predicted_cost"])
