@@ -126,7 +126,7 @@ class EventGPDynamicsModel(GPDynamicsModel):
         self._check_points(inputs, self.input_dim)
         zeros = inputs.new_zeros(inputs.shape[0])
         # 1. the mean without the event; 2. where it would take the state
-        delta0 = self._gp_posterior(insert_event(inputs, zeros, self.event_dim))[0]
+        delta0 = self._gp_mean(insert_event(inputs, zeros, self.event_dim))
         x = inputs[:, : self.output_dim]
         k = self.carry()
         x1 = (x if k is None else k * x) + delta0

@@ -435,12 +435,23 @@ class GPDynamicsModel(nn.Module):
     def _gp_posterior(self, inputs: Tensor) -> tuple[Tensor, Tensor]:
         """:meth:`posterior` at `m x gp_input_dim` inputs, unchecked."""
         c = self.cache
-        k = c.signal_var[:, None, None] * torch.exp(
-            -0.5 * _sq_dist(inputs, c.X, c.inv_lengthscale_sq)
-        )
+        k = self._gp_kernel(inputs)
         mean = (k * c.beta[:, None, :]).sum(-1)  # E x m
         var = c.signal_var[:, None] - QuadForm.apply(k, c.iK)
         return mean.mT, var.mT.clamp_min(0)
+
+    def _gp_mean(self, inputs: Tensor) -> Tensor:
+        """The mean of :meth:`_gp_posterior` alone (the same value, without the variance's
+        `E x m x n x n` product), `m x E`."""
+        k = self._gp_kernel(inputs)
+        return (k * self.cache.beta[:, None, :]).sum(-1).mT
+
+    def _gp_kernel(self, inputs: Tensor) -> Tensor:
+        """``k_a(x_i, X)``, `E x m x n`, at `m x gp_input_dim` inputs."""
+        c = self.cache
+        return c.signal_var[:, None, None] * torch.exp(
+            -0.5 * _sq_dist(inputs, c.X, c.inv_lengthscale_sq)
+        )
 
     def extra_repr(self) -> str:
         return f"input_dim={self.input_dim}, output_dim={self.output_dim}, num_data={self.num_data}"
