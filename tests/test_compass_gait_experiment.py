@@ -727,6 +727,14 @@ def test_phases_run_a_schedule_of_settings_in_one_run(tmp_path):
     ]
 
 
+def test_a_study_takes_phases(tmp_path):
+    cfg = _tiny(tmp_path, recording="none", iterations=2, phases="1:horizon_seconds=0.2; :")
+    study = run_study(cfg, [0, 1], backend="local", workers=1)
+    for seed in (0, 1):
+        assert (tmp_path / "run" / f"seed_{seed}" / "phase_2" / "summary.json").exists()
+    assert [p["iterations"] for p in study.summary["per_seed"]] == [2, 2]
+
+
 @pytest.mark.parametrize(
     ("phases", "match"),
     [
