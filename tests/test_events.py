@@ -66,6 +66,9 @@ def test_events_follow_the_guard_at_the_no_event_prediction(fitted):
     e = model.events(torch.stack([x, u], -1))
     assert true_e.sum() > 20
     assert torch.equal(e, true_e)
+    # step 1 takes the GPs' mean alone: the posterior's mean, to the bit
+    zeu = insert_event(torch.stack([x, u], -1), torch.zeros_like(x), 1)
+    assert torch.equal(model._gp_mean(zeu), model._gp_posterior(zeu)[0])
 
 
 def test_posterior_with_the_event_decided_equals_the_posterior_given_it(fitted):

@@ -297,8 +297,7 @@ class CompassGaitConfig:
             refitted when its inputs change) and writes into ``out/phase_K``; the run
             stops at a success when ``stop_when_solved``, and ``out`` gets the last
             phase's ``summary.json`` (with the phases added), ``learning_curve.png`` and
-            ``gait.png``. See
-            :func:`parse_phases`.
+            ``gait.png``. See :func:`parse_phases`.
         torque_follows_swing: in left/right coordinates, keep the commanded torque on the
             swing leg through a heel strike inside a control period (as the env's
             stance/swing mode does); False: on the same physical leg (the env's left/right
