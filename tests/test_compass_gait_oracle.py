@@ -333,3 +333,19 @@ def test_strike_script_labels_the_recorded_strikes_and_branches(tmp_path):
     assert res.learner.model.train_inputs.shape[1] == 6  # [x; e; u]
     row = check.main(["--run", str(tmp_path / "b"), "--starts", "2", "--particles", "20"])
     assert set(row["curves"]) == {"true walker", "checkpoint's GP: particles"}
+
+
+def test_standing_script_finds_the_stands_and_holds_them():
+    """benchmarks/compass_gait_standing.py: the stands are equilibria, the LQR holds them."""
+    from walkers.compass_gait import CompassGaitParams, swing_dynamics
+
+    standing = _script("compass_gait_standing")
+    params = CompassGaitParams()
+    for angle in (0.0, -0.4):
+        x, u = standing.stand(params, angle)
+        np.testing.assert_allclose(swing_dynamics(x, u, params), 0.0, atol=1e-12)
+        poles, K, radius = standing.lqr(params, x, u, 0.1)
+        assert poles.real.max() > 3.0 and radius < 1.0  # unstable, stabilised
+        c = standing.outcomes(x, u, K, 0.001, 3, 0.1, 2.0)
+        assert c["stood"] >= 2 and sum(c.values()) == 3
+    assert standing.main(["--starts", "1", "--spreads", "0.001", "--seconds", "0.5"]) == 0
