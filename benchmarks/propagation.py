@@ -230,7 +230,7 @@ def objective_worker(
         policy.log_lengthscales.fill_(0.0)
     cost = tp.SaturatingCost(torch.zeros(D), torch.eye(D))
     prop = {
-        "moment_matching": tp.MomentMatching(),  # default: Q kept when <= 16 MiB per step
+        "moment_matching": tp.MomentMatching(),  # default: Q's products kept when <= 16 MiB
         "mm_recompute": tp.MomentMatching(cache_bytes=0),  # Q recomputed in backward
         "mm_keep_q": tp.MomentMatching(cache_bytes=2**40),  # Q's products always kept
         "particles": tp.ParticleSampling(500, seed=0),  # default: kept within 1 GiB
