@@ -15,7 +15,7 @@ import torch
 from torch import Tensor
 
 from torchpilco.distributions import Gaussian, Prediction
-from torchpilco.models.events import EventGPDynamicsModel
+from torchpilco.models.events import EventGPDynamicsModel, insert_event
 from torchpilco.propagation.base import Augmentation, PolicyLike, Propagator
 
 if TYPE_CHECKING:
@@ -41,7 +41,7 @@ def posterior_mean_jacobian(model: GPDynamicsModel, x: Tensor) -> tuple[Tensor, 
     if isinstance(model, EventGPDynamicsModel):
         k = model.event_dim
         e = model.events(x.detach().unsqueeze(0))
-        mean, jac, var = _mean_jacobian(model, torch.cat([x[:k], e, x[k:]]))
+        mean, jac, var = _mean_jacobian(model, insert_event(x.unsqueeze(0), e, k)[0])
         return mean, torch.cat([jac[:, :k], jac[:, k + 1 :]], -1), var
     return _mean_jacobian(model, x)
 
