@@ -86,16 +86,23 @@ def _pairs(E: int, device) -> tuple[Tensor, Tensor]:
     return torch.cat([d, a]), torch.cat([d, b])
 
 
-def _chunks(num_pairs: int, B: int, n: int) -> list[tuple[slice, slice]]:
-    """``(pairs, batch)`` slices whose `K x B' x n x n` blocks fit in ``_CHUNK_BYTES``."""
+def _chunks(E: int, B: int, n: int) -> list[tuple[slice, slice, slice]]:
+    """``(pairs, batch, diagonal)`` slices of the :func:`_pairs` of ``E`` targets and of
+    ``B`` inputs whose `K x B' x n x n` blocks fit in ``_CHUNK_BYTES``.
+
+    ``diagonal`` is the chunk's diagonal pairs ``(a, a)``, a prefix of its pairs (the
+    diagonal pairs come first), as target indices; empty when it holds none.
+    """
+    num_pairs = E * (E + 1) // 2
     jobs = max(1, _CHUNK_BYTES // max(1, 8 * n * n))
     Bc = min(B, jobs)
     K = max(1, min(num_pairs, jobs // Bc))
-    return [
-        (slice(p, min(p + K, num_pairs)), slice(j, min(j + Bc, B)))
-        for p in range(0, num_pairs, K)
-        for j in range(0, B, Bc)
-    ]
+    out = []
+    for p in range(0, num_pairs, K):
+        stop = min(p + K, num_pairs)
+        diagonal = slice(p, max(p, min(stop, E)))
+        out += [(slice(p, stop), slice(j, min(j + Bc, B)), diagonal) for j in range(0, B, Bc)]
+    return out
 
 
 def _pair_factors(
@@ -314,20 +321,16 @@ class PairMoments(torch.autograd.Function):
         E, n = beta.shape
         B, D = m2.shape
         a_all, b_all = _pairs(E, m.device)
-        P = a_all.numel()
         keep = needs_grad and _stats_bytes(B, E, D, n, m.element_size()) <= cache_bytes
         E2 = torch.zeros(B, E * E, dtype=m.dtype, device=m.device)
         tr = torch.zeros(B, E, dtype=m.dtype, device=m.device)
         cache = []
-        for ps, bs in _chunks(P, B, n):
+        for ps, bs, dg in _chunks(E, B, n):
             a, b = a_all[ps], b_all[ps]
-            nd = max(0, min(ps.stop, E) - ps.start)  # diagonal pairs: a prefix of the chunk
-            f = _pair_stats(
-                m2[bs], S2[bs], X, beta, iL, alpha2, iK[ps.start : ps.start + nd], a, b, keep
-            )
+            f = _pair_stats(m2[bs], S2[bs], X, beta, iL, alpha2, iK[dg], a, b, keep)
             E2[bs, a * E + b] = (beta[a].unsqueeze(-2) * f["u"]).sum(-1).mT
-            if nd:
-                tr[bs, ps.start : ps.start + nd] = f["h"].sum(-1).mT
+            if dg.stop > dg.start:
+                tr[bs, dg] = f["h"].sum(-1).mT
             if keep:
                 cache.append(f)
         E2 = E2.reshape(B, E, E)
@@ -352,18 +355,15 @@ class PairMoments(torch.autograd.Function):
         # an off-diagonal pair (a, b) with a < b stands for both E2_ab and E2_ba
         G = gE2 + gE2.mT - torch.diag_embed(gE2.diagonal(dim1=-2, dim2=-1))
         a_all, b_all = _pairs(E, m.device)
-        P = a_all.numel()
         gm = torch.zeros(B, D, dtype=m.dtype, device=m.device)
         gS = torch.zeros(B, D, D, dtype=m.dtype, device=m.device)
-        for k, (ps, bs) in enumerate(_chunks(P, B, n)):
+        for k, (ps, bs, dg) in enumerate(_chunks(E, B, n)):
             a, b = a_all[ps], b_all[ps]
-            nd = max(0, min(ps.stop, E) - ps.start)
+            nd = dg.stop - dg.start
             if ctx.cache is not None:
                 f = ctx.cache[k]
             else:
-                f = _pair_stats(
-                    m[bs], S[bs], X, beta, iL, alpha2, iK[ps.start : ps.start + nd], a, b
-                )
+                f = _pair_stats(m[bs], S[bs], X, beta, iL, alpha2, iK[dg], a, b)
             nu, lam, s, Ci, T = f["nu"], f["lam"], f["s"], f["Ci"], f["T"]
             iLa, iLb = f["iLa"], f["iLb"]
             # 1. P_ij = dL/dlog Q_ij = Q_ij (G_ab beta_ai beta_bj + delta_ab gtr_a iK_a,ij):
@@ -375,7 +375,7 @@ class PairMoments(torch.autograd.Function):
             c = Gk * beta[b].unsqueeze(-2) * f["w"]
             if nd:
                 # Q_aa and iK_a are symmetric: the row sums are the column sums
-                wt = gtr[bs, ps.start : ps.start + nd].mT.unsqueeze(-1)  # nd x B' x 1
+                wt = gtr[bs, dg].mT.unsqueeze(-1)  # nd x B' x 1
                 Hr = wt * f["h"]
                 r[:nd] += Hr
                 c[:nd] += Hr
