@@ -159,6 +159,24 @@ def build_config(config_cls: type, overrides: dict[str, str]) -> Any:
     Raises:
         ValueError: an unknown field or a value that does not parse.
     """
+    return config_cls(**parse_fields(config_cls, overrides))
+
+
+def parse_fields(config_cls: type, overrides: dict[str, str], flag: str = "--set") -> dict:
+    """Field values of the dataclass ``config_cls`` parsed from strings.
+
+    Args:
+        config_cls: the dataclass.
+        overrides: field name -> value text.
+        flag: how the values were given, for the error message (``"--set"``; ``""``
+            for none).
+
+    Returns:
+        Field name -> parsed value.
+
+    Raises:
+        ValueError: an unknown field or a value that does not parse.
+    """
     hints = typing.get_type_hints(config_cls)
     fields = {f.name for f in dataclasses.fields(config_cls)}
     values = {}
@@ -170,8 +188,9 @@ def build_config(config_cls: type, overrides: dict[str, str]) -> Any:
         try:
             values[key] = parse_value(text, hints[key])
         except (TypeError, ValueError) as err:
-            raise ValueError(f"--set {key}={text}: {err}") from err
-    return config_cls(**values)
+            where = f"{flag} " if flag else ""
+            raise ValueError(f"{where}{key}={text}: {err}") from err
+    return values
 
 
 def _key_value(text: str) -> tuple[str, str]:

@@ -563,12 +563,8 @@ def parse_phases(config: CompassGaitConfig) -> list[tuple[int, CompassGaitConfig
             :data:`_RUN_FIELDS`, an end that does not grow, an empty end before the
             last phase, or a phase whose settings do not validate (named by number).
     """
-    import typing
+    from torchpilco.cli import parse_fields
 
-    from torchpilco.cli import parse_value
-
-    hints = typing.get_type_hints(CompassGaitConfig)
-    fields = {f.name for f in dataclasses.fields(CompassGaitConfig)}
     parts = [p.strip() for p in config.phases.split(";") if p.strip()]
     if not parts:
         raise ValueError(f"phases: no phase in {config.phases!r}")
@@ -589,19 +585,18 @@ def parse_phases(config: CompassGaitConfig) -> list[tuple[int, CompassGaitConfig
             raise ValueError(f"phase {k}: only the last phase may leave its end empty")
         if end <= last:
             raise ValueError(f"phase {k} ends at iteration {end}, not after {last}")
-        values: dict[str, Any] = {}
+        texts: dict[str, str] = {}
         for item in body.split():
             key, eq, text = item.partition("=")
             if not eq:
                 raise ValueError(f"phase {k}: expected KEY=VALUE, got {item!r}")
-            if key not in fields:
-                raise ValueError(f"phase {k}: CompassGaitConfig has no field {key!r}")
             if key in _RUN_FIELDS:
                 raise ValueError(f"phase {k}: {key!r} belongs to the whole run, not a phase")
-            try:
-                values[key] = parse_value(text, hints[key])
-            except (TypeError, ValueError) as err:
-                raise ValueError(f"phase {k}: {key}={text}: {err}") from None
+            texts[key] = text
+        try:
+            values = parse_fields(CompassGaitConfig, texts, flag="")
+        except ValueError as err:
+            raise ValueError(f"phase {k}: {err}") from None
         phase = dataclasses.replace(config, phases="", iterations=end, **values)
         try:
             phase.validate()
