@@ -264,6 +264,8 @@ def test_parse_seeds_and_bad_config():
     ):
         with pytest.raises(ValueError, match=field):
             CompassGaitConfig(**{field: value}).validate()
+    with pytest.raises(ValueError, match="needs propagator='particles'"):
+        CompassGaitConfig(optimizer="cmaes").validate()
     with pytest.raises(ValueError, match="backend"):
         run_study(CompassGaitConfig(), [0], backend="slurm")
 

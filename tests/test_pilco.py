@@ -1068,3 +1068,74 @@ def test_json_outputs_are_strict_and_replace_atomically(tmp_path, monkeypatch):
     with pytest.raises(OSError, match="disk full"):
         write_json(path, {"a": 1})
     assert json.loads(path.read_text())["c"] == {"d": 2}
+
+
+# -- CMA-ES ----------------------------------------------------------------------------------
+def _flat(policy) -> torch.Tensor:
+    return torch.cat([p.detach().reshape(-1) for p in policy.parameters()])
+
+
+def test_population_objective_is_the_objective_of_each_member():
+    """With particles (common random numbers), exploration and two GP fits, as objective()."""
+    learner = make_learner(tp.ParticleSampling(15), exploration=-0.5, objective_models=2, **_QUICK)
+    learner.learn(1)
+    learner.fit_model()  # the second fit: the objective averages over both
+    assert len(learner.past_models) == 1
+    g = torch.Generator().manual_seed(0)
+    theta = _flat(learner.policy) + 0.5 * torch.randn(4, 2, generator=g)
+    values = learner.population_objective(theta)
+    assert values.shape == (4,) and not values.requires_grad
+    for k in range(4):
+        with torch.no_grad():
+            learner.policy.weight.copy_(theta[k, :1].reshape(1, 1))
+            learner.policy.bias.copy_(theta[k, 1:])
+            assert values[k].item() == pytest.approx(learner.objective().item(), rel=1e-12)
+    with pytest.raises(ValueError, match=r"`P x 2`"):
+        learner.population_objective(theta[:, :1])
+    mm = make_learner()
+    mm.initial_data()
+    mm.fit_model()
+    with pytest.raises(ValueError, match="needs ParticleSampling"):
+        mm.population_objective(theta)
+
+
+def test_cmaes_optimizer_finds_a_better_policy_reproducibly():
+    """optimizer='cmaes': lowers the particle objective, keeps the best member, draws its
+    random numbers from the loop's generator (numpy's global one untouched)."""
+    cfg = dict(optimizer="cmaes", cmaes_generations=8, cmaes_popsize=6, cmaes_sigma=0.5)
+    results = []
+    for _ in range(2):
+        learner = make_learner(tp.ParticleSampling(10), **cfg)
+        learner.initial_data()
+        learner.fit_model()
+        state = np.random.get_state()[1].copy()  # noqa: NPY002 (the global generator)
+        summary = learner.optimize_policy()
+        assert (np.random.get_state()[1] == state).all()  # noqa: NPY002
+        assert summary["objective_after"] < summary["objective_before"]
+        assert summary["evaluations"] == 1 + 8 * 6 and not summary["crashed"]
+        with torch.no_grad():
+            assert learner.objective().item() == pytest.approx(
+                summary["objective_after"], rel=1e-10
+            )
+        results.append(_flat(learner.policy))
+    torch.testing.assert_close(results[0], results[1], rtol=0, atol=0)
+    # keep="last": the search distribution's mean, valued again
+    last = make_learner(tp.ParticleSampling(10), keep="last", **cfg)
+    last.initial_data()
+    last.fit_model()
+    summary = last.optimize_policy()
+    with torch.no_grad():
+        assert last.objective().item() == pytest.approx(summary["objective_after"], rel=1e-10)
+    # the loop runs with it
+    records = make_learner(tp.ParticleSampling(10), **cfg).learn(2)
+    assert records[-1]["incurred_cost"] < 0.6
+
+
+def test_cmaes_settings_are_checked():
+    with pytest.raises(ValueError, match="needs ParticleSampling"):
+        make_learner(tp.MomentMatching(), optimizer="cmaes")
+    for field, value in (("cmaes_generations", 0), ("cmaes_popsize", 1), ("cmaes_sigma", 0.0)):
+        with pytest.raises(ValueError, match=field):
+            PILCOConfig(optimizer="cmaes", **{field: value}).validate()
+    with pytest.raises(ValueError, match="'lbfgs', 'adam' or 'cmaes'"):
+        PILCOConfig(optimizer="bfgs").validate()

@@ -635,3 +635,73 @@ def test_absolute_targets_are_checked():
     with pytest.raises(TypeError, match="absolute_targets must be target indices"):
         tp.GPDynamicsModel(X, Y, absolute_targets=[0.5])  # type: ignore[list-item]
     assert tp.GPDynamicsModel(X, Y).carry() is None
+
+
+# -- a population of policies (CMA-ES) -------------------------------------------------------
+def test_population_rollout_is_each_members_rollout():
+    """Member p's particles are ``rollout``'s with its parameters: same start, same draws."""
+    from torch.func import functional_call
+
+    from torchpilco.features.augmentation import AngleAugmentation
+
+    g = torch.Generator().manual_seed(1)
+    aug = AngleAugmentation(3, [1])  # z = [x0, theta, x2, sin, cos]
+    X = torch.randn(40, 6, generator=g)  # [z; u]
+    Y = torch.stack([0.2 * torch.sin(X[:, 0] + X[:, 5]), 0.1 * X[:, 3], torch.cos(X[:, 4])], -1)
+    # observation noise keeps the GP well conditioned (round-off stays near 1e-15)
+    Y = Y + 0.01 * torch.randn(Y.shape, generator=g)
+    # x' = K x + Delta with K = diag(1, 1, 0): the carry too
+    dyn = tp.GPDynamicsModel(X, Y, features=[[0, 1, 3, 4, 5]] * 3, absolute_targets=[2])
+    dyn.fit(max_iter=20)
+    policy = tp.RBFPolicy(3, 1, 6, max_action=2.0, generator=g)
+    names = [n for n, _ in policy.named_parameters()]
+    P = 3
+    params = {
+        n: p.detach() + 0.3 * torch.randn(P, *p.shape, generator=g)
+        for n, p in policy.named_parameters()
+        if n != "log_lengthscales"  # a parameter left out keeps its value in every member
+    }
+    x0 = tp.Gaussian(torch.tensor([0.1, 0.5, -0.2]), 0.01 * torch.eye(3))
+    for prop in (tp.ParticleSampling(7, seed=3), tp.ParticleSampling(7, observation_noise=True)):
+        states = prop.population_rollout(dyn, policy, params, x0, 4, aug, [0, 1, 2])
+        assert len(states) == 5 and states[-1].shape == (P, 7, 3)
+        assert not states[-1].requires_grad
+        for k in range(P):
+            member = {n: params[n][k] for n in names if n in params}
+            one = prop.rollout(
+                dyn, lambda z, m=member: functional_call(policy, m, (z,)), x0, 4, aug, [0, 1, 2]
+            )
+            # the GP's variance at a batch of 21 and of 7 points rounds apart by about
+            # 5e-13; its square root, the draws' scale, turns that into 1e-10 (measured)
+            for a, b in zip(states, one, strict=True):
+                torch.testing.assert_close(a[k], b.samples.detach(), rtol=1e-8, atol=1e-9)
+    # Particles as the start are used as they are
+    start = tp.Particles(x0.sample(5, generator=g))
+    states = tp.ParticleSampling(5).population_rollout(
+        dyn, policy, params, start, 2, aug, [0, 1, 2]
+    )
+    torch.testing.assert_close(states[0][1], start.samples)
+
+
+def test_population_rollout_rejects_bad_members():
+    dyn = _absolute_target_model()
+    policy = tp.RBFPolicy(3, 1, 4, max_action=2.0)
+    x0 = tp.Gaussian(torch.zeros(3), 0.01 * torch.eye(3))
+    prop = tp.ParticleSampling(5)
+    c = policy.centres.detach()
+    with pytest.raises(ValueError, match="empty"):
+        prop.population_rollout(dyn, policy, {}, x0, 2)
+    with pytest.raises(ValueError, match="not parameters of the policy"):
+        prop.population_rollout(dyn, policy, {"centers": c[None]}, x0, 2)
+    with pytest.raises(ValueError, match="different leading sizes"):
+        w = policy.weights.detach()
+        prop.population_rollout(
+            dyn, policy, {"centres": c[None], "weights": w.expand(2, -1, -1)}, x0, 2
+        )
+    with pytest.raises(ValueError, match=r"not P x \(4, 3\)"):
+        prop.population_rollout(dyn, policy, {"centres": c[None, :2]}, x0, 2)
+    with pytest.raises(ValueError, match="one Gaussian"):
+        mix = tp.Gaussian(torch.zeros(2, 3), 0.01 * torch.eye(3).expand(2, 3, 3))
+        prop.population_rollout(dyn, policy, {"centres": c[None]}, mix, 2)
+    with pytest.raises(ValueError, match="non-negative"):
+        prop.population_rollout(dyn, policy, {"centres": c[None]}, x0, -1)

@@ -113,13 +113,23 @@ class PILCOConfig:
         dt: seconds per environment step; ``None`` reads ``env.unwrapped.dt`` (1.0 if absent).
         initial_rollouts: number of random-action episodes before the first iteration.
         initial_rollout_steps: their length in steps (default: the horizon).
-        optimizer: ``"lbfgs"`` (strong-Wolfe line search) or ``"adam"``.
+        optimizer: ``"lbfgs"`` (strong-Wolfe line search), ``"adam"``, or
+            ``"cmaes"``: separable CMA-ES (the optional ``cma`` package), no
+            gradients, on the particle objective (:meth:`PILCO.population_objective`;
+            needs :class:`~torchpilco.ParticleSampling`). A policy search by sampling,
+            as Black-DROPS (Chatzilygeroudis et al., 2017): where the objective is too
+            chaotic for its gradient (a hybrid system's long rollouts), a population
+            still ranks policies.
         policy_iterations: L-BFGS iterations or Adam steps per optimisation.
         policy_max_evals: most objective evaluations of one L-BFGS run (default
             ``1.25 * policy_iterations``, torch's default).
         lbfgs_lr: L-BFGS initial step length.
         lbfgs_history: L-BFGS memory.
         adam_lr: Adam's learning rate.
+        cmaes_generations: CMA-ES generations of one optimisation run.
+        cmaes_popsize: CMA-ES members per generation.
+        cmaes_sigma: CMA-ES's initial step size, in the parameters' own units (a
+            standard-normal initialisation: 1).
         keep: the parameters an optimisation run ends with: ``"best"``, those of the
             lowest objective evaluated (for a deterministic objective), or
             ``"last"``, where the optimiser stopped (for a noisy one, e.g. particles
@@ -225,6 +235,9 @@ class PILCOConfig:
     lbfgs_lr: float = 1.0
     lbfgs_history: int = 100
     adam_lr: float = 0.01
+    cmaes_generations: int = 100
+    cmaes_popsize: int = 16
+    cmaes_sigma: float = 0.3
     keep: str = "best"
     exploration: float = 0.0
     initial_horizon: int | None = None
@@ -249,8 +262,16 @@ class PILCOConfig:
 
     def validate(self) -> None:
         """Raise a ``ValueError`` naming the first bad field."""
-        if self.optimizer not in ("lbfgs", "adam"):
-            raise ValueError(f"optimizer must be 'lbfgs' or 'adam', got {self.optimizer!r}")
+        if self.optimizer not in ("lbfgs", "adam", "cmaes"):
+            raise ValueError(
+                f"optimizer must be 'lbfgs', 'adam' or 'cmaes', got {self.optimizer!r}"
+            )
+        if self.cmaes_generations < 1:
+            raise ValueError(f"cmaes_generations must be positive, got {self.cmaes_generations}")
+        if self.cmaes_popsize < 2:
+            raise ValueError(f"cmaes_popsize must be at least 2, got {self.cmaes_popsize}")
+        if not (self.cmaes_sigma > 0 and math.isfinite(self.cmaes_sigma)):
+            raise ValueError(f"cmaes_sigma must be positive, got {self.cmaes_sigma}")
         if self.keep not in ("best", "last"):
             raise ValueError(f"keep must be 'best' or 'last', got {self.keep!r}")
         if self.warm_start not in ("last", "best_trial"):
@@ -528,6 +549,11 @@ class PILCO:
                 "an event input (event_guard) needs particles or the linearisation: "
                 "the event is a step function of the state, which moment matching "
                 "cannot propagate"
+            )
+        if self.config.optimizer == "cmaes" and not isinstance(propagator, ParticleSampling):
+            raise ValueError(
+                "optimizer='cmaes' needs ParticleSampling: it evaluates a population of "
+                f"policies on particles; got {type(propagator).__name__}"
             )
         if augment is not None and not isinstance(augment, Augmentation):
             raise TypeError("augment must implement __call__(Gaussian) and points(Tensor)")
@@ -854,6 +880,62 @@ class PILCO:
             values.append((mean + bonus).mean())
         return values[0] if len(values) == 1 else torch.stack(values).mean()
 
+    @torch.no_grad()
+    def population_objective(self, theta: Tensor) -> Tensor:
+        """:meth:`objective` for each of a population of policies (no gradient).
+
+        Every member sees the same particles and draws
+        (:meth:`~torchpilco.ParticleSampling.population_rollout`), those that
+        :meth:`objective` would use now, so member ``p``'s value is
+        :meth:`objective`'s with the policy's parameters set to ``theta[p]`` (to
+        round-off).
+
+        Args:
+            theta: `P x K` parameter vectors: the policy's trainable parameters in the
+                order of ``named_parameters()``, each flattened.
+
+        Returns:
+            `P` values ``J(theta_p) / (T+1)`` (with the exploration term and over the
+            :attr:`past_models`, as :meth:`objective`).
+
+        Raises:
+            ValueError: the propagator is not :class:`~torchpilco.ParticleSampling`,
+                or ``theta`` is not `P x K`.
+            RuntimeError: no model yet.
+        """
+        if not isinstance(self.propagator, ParticleSampling):
+            raise ValueError(
+                f"population_objective needs ParticleSampling, got {type(self.propagator).__name__}"
+            )
+        if self.model is None:
+            raise RuntimeError("fit the model first (fit_model)")
+        # 1. the members' parameters, by name: `P x shape`
+        named = [(n, p) for n, p in self.policy.named_parameters() if p.requires_grad]
+        K = sum(p.numel() for _, p in named)
+        theta = torch.as_tensor(theta, dtype=self.dtype)
+        if theta.dim() != 2 or theta.shape[1] != K:
+            raise ValueError(
+                f"theta must be `P x {K}` (the policy's parameters), got {tuple(theta.shape)}"
+            )
+        params, i = {}, 0
+        for name, p in named:
+            params[name] = theta[:, i : i + p.numel()].reshape(theta.shape[0], *p.shape)
+            i += p.numel()
+        # 2. each model's rollout of all members, and the cost per step over the particles
+        start = self.search_state()[0]
+        b = self.config.exploration
+        values = []
+        for model in [self.model, *self.past_models]:
+            states = self.propagator.population_rollout(
+                model, self.policy, params, start, self.horizon, self.augment, self.policy_dims
+            )
+            c = torch.stack([self.cost(x) for x in states])  # `T+1 x P x M`
+            value = c.mean(-1)
+            if b:
+                value = value + b * c.var(-1).clamp_min(1e-16).sqrt()
+            values.append(value.mean(0))
+        return values[0] if len(values) == 1 else torch.stack(values).mean(0)
+
     # -- optimisation -------------------------------------------------------------------
     def _make_optimizer(
         self, params: list[Tensor], scale: float = 1.0, max_evals: int | None = None
@@ -874,10 +956,13 @@ class PILCO:
         )
 
     def _budget(self) -> int:
-        """Objective evaluations (L-BFGS) or steps (Adam) of one optimisation run."""
+        """Objective evaluations (L-BFGS), steps (Adam) or generations (CMA-ES) of one
+        optimisation run."""
         cfg = self.config
         if cfg.optimizer == "adam":
             return cfg.policy_iterations
+        if cfg.optimizer == "cmaes":
+            return cfg.cmaes_generations
         return cfg.policy_max_evals or int(cfg.policy_iterations * 1.25)
 
     def _reinitialize_policy(self, params: list[Tensor], fresh: bool = False) -> None:
@@ -919,6 +1004,8 @@ class PILCO:
             messages) and ``crashed``.
         """
         cfg = self.config
+        if cfg.optimizer == "cmaes":
+            return self._optimize_cmaes(pbar)
         names = [(n, p) for n, p in self.policy.named_parameters() if p.requires_grad]
         params: list[Tensor] = [p for _, p in names]  # _policy_params, with the names
         best: dict[str, Any] = {"value": math.inf, "params": _snapshot(params)}
@@ -1013,6 +1100,88 @@ class PILCO:
             info["best"] = best["value"]
         else:  # where it stopped, valued by its last evaluations (not the luckiest one)
             info["best"] = sum(recent) / len(recent)
+        info["crashed"] = bool(info["crashes"])
+        return info
+
+    def _optimize_cmaes(self, pbar) -> dict[str, Any]:
+        """One CMA-ES run (separable, ``cma``) from the current parameters.
+
+        1. The search distribution starts at the policy's parameters with step size
+           ``cmaes_sigma``; its random numbers come from the loop's generator (so a
+           resumed run repeats it), not numpy's global one.
+        2. Each generation's members are valued at once by
+           :meth:`population_objective`; a non-finite value ranks below every finite
+           one (counted as rejected).
+        3. ``keep="best"``: the best member evaluated; ``"last"``: the search
+           distribution's final mean, valued again.
+
+        Returns:
+            The dict of :meth:`_optimize_once` (``evals`` counts members).
+        """
+        try:
+            import cma
+        except ImportError as err:  # an optional dependency
+            raise ImportError("optimizer='cmaes' needs the cma package: pip install cma") from err
+        cfg = self.config
+        params = _policy_params(self.policy)
+        theta0 = torch.cat([p.detach().reshape(-1) for p in params])
+        rng = np.random.default_rng(int(self.rng.integers(2**63 - 1)))
+        es = cma.CMAEvolutionStrategy(
+            theta0.numpy(),
+            cfg.cmaes_sigma,
+            {
+                "popsize": cfg.cmaes_popsize,
+                "CMA_diagonal": True,
+                "randn": lambda *shape: rng.standard_normal(shape),
+                "seed": np.nan,  # leaves numpy's global generator alone
+                "verbose": -9,
+            },
+        )
+        start = float(self.population_objective(theta0[None])[0])
+        finite = math.isfinite(start)
+        best: dict[str, Any] = {"value": start if finite else math.inf, "theta": theta0}
+        info: dict[str, Any] = {
+            "evals": 1,
+            "calls": 1,
+            "rejected": int(not finite),
+            "crashes": [],
+            "start": start,
+        }
+        worst = start if finite else -math.inf
+        for _ in range(cfg.cmaes_generations):
+            X = es.ask()
+            try:
+                f = self.population_objective(torch.as_tensor(np.stack(X)))
+            except (RuntimeError, ValueError) as err:
+                if not _is_numerical_failure(err):
+                    raise
+                info["crashes"].append(f"{type(err).__name__}: {err}")
+                logger.info("CMA-ES stopped (%s); keeping the best member so far", err)
+                break
+            ok = torch.isfinite(f)
+            info["evals"] += len(X)
+            info["calls"] += len(X)
+            info["rejected"] += int((~ok).sum())
+            if ok.any():
+                worst = max(worst, float(f[ok].max()))
+                i = int(torch.where(ok, f, math.inf).argmin())
+                if float(f[i]) < best["value"]:
+                    best = {"value": float(f[i]), "theta": torch.as_tensor(X[i])}
+            f = torch.where(ok, f, worst + 1.0 + abs(worst) if math.isfinite(worst) else 1e300)
+            es.tell(X, f.tolist())
+            if pbar is not None:
+                pbar.update(1)
+                pbar.set_postfix(J=f"{best['value']:.4f}")
+        theta = best["theta"]
+        info["best"] = best["value"]
+        if cfg.keep == "last" and not info["crashes"]:
+            theta = torch.as_tensor(es.result.xfavorite)
+            info["best"] = float(self.population_objective(theta[None])[0])
+        with torch.no_grad():
+            i = 0
+            for p in params:
+                p.copy_(theta[i : i + p.numel()].reshape(p.shape))
+                i += p.numel()
         info["crashed"] = bool(info["crashes"])
         return info
 

@@ -246,8 +246,12 @@ class CompassGaitConfig:
             ``1 - r(v_hip) (s_l + s_r - s_l s_r)`` with ``s_i = exp(-q_i^2 / (2 a_v^2))``
             (stance/swing: ``1 - r(v_hip) s_st``).
         stance_width: ``a_s`` (rad) of ``"stance_weighted"``.
-        optimizer: ``"lbfgs"`` or ``"adam"``.
+        optimizer: ``"lbfgs"``, ``"adam"`` or ``"cmaes"`` (``PILCOConfig.optimizer``:
+            CMA-ES on the particle objective, with ``propagator="particles"``).
         adam_lr: Adam's learning rate.
+        cmaes_generations: CMA-ES generations per optimisation.
+        cmaes_popsize: CMA-ES members per generation.
+        cmaes_sigma: CMA-ES's initial step size.
         policy_iterations: L-BFGS iterations (Adam steps) per optimisation.
         policy_max_evals: objective evaluations per optimisation.
         exploration: ``b`` of the objective ``E[c] + b std[c]`` per step
@@ -355,6 +359,9 @@ class CompassGaitConfig:
     stance_width: float = 0.3
     optimizer: str = "lbfgs"
     adam_lr: float = 0.01
+    cmaes_generations: int = 100
+    cmaes_popsize: int = 16
+    cmaes_sigma: float = 0.3
     policy_iterations: int = 50
     policy_max_evals: int = 60
     exploration: float = 0.0
@@ -399,6 +406,10 @@ class CompassGaitConfig:
         if self.coordinates not in STATE_NAMES:
             raise ValueError(
                 f"coordinates must be one of {tuple(STATE_NAMES)}, got {self.coordinates!r}"
+            )
+        if self.optimizer == "cmaes" and self.propagator != "particles":
+            raise ValueError(
+                f"optimizer='cmaes' needs propagator='particles', got {self.propagator!r}"
             )
         if self.cost not in _COSTS:
             raise ValueError(f"cost must be one of {_COSTS}, got {self.cost!r}")
@@ -1076,6 +1087,9 @@ def make_learner(config: CompassGaitConfig):
         initial_rollout_steps=max(1, cfg.steps(cfg.initial_random_seconds)),
         optimizer=cfg.optimizer,
         adam_lr=cfg.adam_lr,
+        cmaes_generations=cfg.cmaes_generations,
+        cmaes_popsize=cfg.cmaes_popsize,
+        cmaes_sigma=cfg.cmaes_sigma,
         keep=optimizer_keep(prop),
         exploration=cfg.exploration,
         initial_horizon=(

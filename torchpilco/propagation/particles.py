@@ -35,6 +35,8 @@ from torchpilco.distributions import Gaussian, Particles, Prediction
 from torchpilco.propagation.base import Augmentation, PolicyLike, Propagator
 
 if TYPE_CHECKING:
+    from torch import nn
+
     from torchpilco.models.gp_dynamics import GPDynamicsModel
 
 __all__ = ["GRADIENT_ESTIMATORS", "ParticleSampling", "ReturnTape"]
@@ -338,6 +340,92 @@ class ParticleSampling(Propagator):
         recompute = self._recompute(model, horizon)
         for _ in range(horizon):
             states.append(self._step(model, policy, states[-1], g, augment, policy_dims, recompute))
+        return states
+
+    @torch.no_grad()
+    def population_rollout(
+        self,
+        model: GPDynamicsModel,
+        policy: nn.Module,
+        params: dict[str, Tensor],
+        x0: Gaussian,
+        horizon: int,
+        augment: Augmentation | None = None,
+        policy_dims: Sequence[int] | None = None,
+    ) -> list[Tensor]:
+        """Particle trajectories of a population of policies, under common random numbers.
+
+        For a gradient-free search (CMA-ES): member ``p`` is ``policy`` with the
+        parameters ``params[name][p]`` (the others as they are), evaluated for all
+        members at once (``torch.func.vmap``). Every member sees the same start
+        particles and the same draws of the model's noise, those that :meth:`rollout`
+        would draw now, so member ``p``'s trajectories are :meth:`rollout`'s for its
+        parameters (to round-off) and the members differ by their parameters alone.
+
+        Args:
+            model: the dynamics model.
+            policy: the policy module (its forward pass on states `... x D_pi`).
+            params: `P x ...` values for some of ``policy``'s parameters, by name.
+            x0: the start: :class:`Particles` (used as they are, `M x D`) or a
+                Gaussian with mean `D` (``num_particles`` draws).
+            horizon: ``T``.
+            augment: as for :meth:`rollout`.
+            policy_dims: as for :meth:`rollout`.
+
+        Returns:
+            ``T + 1`` tensors `P x M x D` (no gradient).
+
+        Raises:
+            ValueError: ``params`` is empty, names no parameter of ``policy``, or its
+                leading sizes differ; ``x0`` is a mixture; ``horizon`` is negative.
+        """
+        from torch.func import functional_call, vmap
+
+        if horizon < 0:
+            raise ValueError(f"horizon must be non-negative, got {horizon}")
+        if not params:
+            raise ValueError("params is empty: give P values for at least one parameter")
+        known = dict(policy.named_parameters())
+        unknown = sorted(set(params) - set(known))
+        if unknown:
+            raise ValueError(f"params names {unknown}, which are not parameters of the policy")
+        sizes = {v.shape[0] for v in params.values()}
+        if len(sizes) != 1:
+            raise ValueError(f"params have different leading sizes (members) {sorted(sizes)}")
+        for name, v in params.items():
+            if tuple(v.shape[1:]) != tuple(known[name].shape):
+                raise ValueError(
+                    f"params[{name!r}] is {tuple(v.shape)}, not P x {tuple(known[name].shape)}"
+                )
+        (P,) = sizes
+        if not isinstance(x0, Particles) and x0.mean.dim() != 1:
+            raise ValueError(
+                f"population_rollout takes one Gaussian or Particles, got batch "
+                f"{tuple(x0.batch_shape)}"
+            )
+        g = self._generator(x0.device)
+        # 1. the start particles and the members' actions (as rollout draws them)
+        xs0 = (
+            x0.samples if isinstance(x0, Particles) else x0.sample(self.num_particles, generator=g)
+        )
+        act = vmap(lambda theta, z: functional_call(policy, theta, (z,)))
+        xs = xs0.expand(P, *xs0.shape)
+        states = [xs]
+        k = model.carry()
+        for _ in range(horizon):
+            # 2. the step's draws, shared by the members
+            eps = self._eps(model, xs0, g)
+            zs = augment.points(xs) if augment is not None else xs
+            u = act(params, zs if policy_dims is None else zs[..., list(policy_dims)])
+            zu = torch.cat([zs, u], -1)
+            # 3. each member's particles through the model at once
+            mean, std = self._delta_moments(
+                model, zu.reshape(-1, zu.shape[-1]), noise=self.observation_noise
+            )
+            E = mean.shape[-1]
+            delta = mean.reshape(P, -1, E) + std.reshape(P, -1, E) * eps
+            xs = (xs if k is None else k * xs) + delta
+            states.append(xs)
         return states
 
     def __repr__(self) -> str:
