@@ -1121,7 +1121,9 @@ class PILCO:
         try:
             import cma
         except ImportError as err:  # an optional dependency
-            raise ImportError("optimizer='cmaes' needs the cma package: pip install cma") from err
+            raise ImportError(
+                "optimizer='cmaes' needs the cma package: pip install 'torchpilco[cmaes]'"
+            ) from err
         cfg = self.config
         params = _policy_params(self.policy)
         theta0 = torch.cat([p.detach().reshape(-1) for p in params])
