@@ -1090,7 +1090,7 @@ def test_population_objective_is_the_objective_of_each_member():
             learner.policy.weight.copy_(theta[k, :1].reshape(1, 1))
             learner.policy.bias.copy_(theta[k, 1:])
             assert values[k].item() == pytest.approx(learner.objective().item(), rel=1e-12)
-    with pytest.raises(ValueError, match=r"`P x 2`"):
+    with pytest.raises(ValueError, match=r"`S x 2`"):
         learner.population_objective(theta[:, :1])
     mm = make_learner()
     mm.initial_data()

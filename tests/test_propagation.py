@@ -698,7 +698,7 @@ def test_population_rollout_rejects_bad_members():
         prop.population_rollout(
             dyn, policy, {"centres": c[None], "weights": w.expand(2, -1, -1)}, x0, 2
         )
-    with pytest.raises(ValueError, match=r"not P x \(4, 3\)"):
+    with pytest.raises(ValueError, match=r"not S x \(4, 3\)"):
         prop.population_rollout(dyn, policy, {"centres": c[None, :2]}, x0, 2)
     with pytest.raises(ValueError, match="one Gaussian"):
         mix = tp.Gaussian(torch.zeros(2, 3), 0.01 * torch.eye(3).expand(2, 3, 3))

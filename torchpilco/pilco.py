@@ -886,21 +886,21 @@ class PILCO:
 
         Every member sees the same particles and draws
         (:meth:`~torchpilco.ParticleSampling.population_rollout`), those that
-        :meth:`objective` would use now, so member ``p``'s value is
-        :meth:`objective`'s with the policy's parameters set to ``theta[p]`` (to
+        :meth:`objective` would use now, so member ``s``'s value is
+        :meth:`objective`'s with the policy's parameters set to ``theta[s]`` (to
         round-off).
 
         Args:
-            theta: `P x K` parameter vectors: the policy's trainable parameters in the
+            theta: `S x K` parameter vectors: the policy's trainable parameters in the
                 order of ``named_parameters()``, each flattened.
 
         Returns:
-            `P` values ``J(theta_p) / (T+1)`` (with the exploration term and over the
+            `S` values ``J(theta_s) / (T+1)`` (with the exploration term and over the
             :attr:`past_models`, as :meth:`objective`).
 
         Raises:
             ValueError: the propagator is not :class:`~torchpilco.ParticleSampling`,
-                or ``theta`` is not `P x K`.
+                or ``theta`` is not `S x K`.
             RuntimeError: no model yet.
         """
         if not isinstance(self.propagator, ParticleSampling):
@@ -909,13 +909,13 @@ class PILCO:
             )
         if self.model is None:
             raise RuntimeError("fit the model first (fit_model)")
-        # 1. the members' parameters, by name: `P x shape`
+        # 1. the members' parameters, by name: `S x shape`
         named = [(n, p) for n, p in self.policy.named_parameters() if p.requires_grad]
         K = sum(p.numel() for _, p in named)
         theta = torch.as_tensor(theta, dtype=self.dtype)
         if theta.dim() != 2 or theta.shape[1] != K:
             raise ValueError(
-                f"theta must be `P x {K}` (the policy's parameters), got {tuple(theta.shape)}"
+                f"theta must be `S x {K}` (the policy's parameters), got {tuple(theta.shape)}"
             )
         params, i = {}, 0
         for name, p in named:
@@ -929,7 +929,7 @@ class PILCO:
             states = self.propagator.population_rollout(
                 model, self.policy, params, start, self.horizon, self.augment, self.policy_dims
             )
-            c = torch.stack([self.cost(x) for x in states])  # `T+1 x P x M`
+            c = torch.stack([self.cost(x) for x in states])  # `T+1 x S x N`
             value = c.mean(-1)
             if b:
                 value = value + b * c.var(-1).clamp_min(1e-16).sqrt()

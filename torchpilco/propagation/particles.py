@@ -355,25 +355,25 @@ class ParticleSampling(Propagator):
     ) -> list[Tensor]:
         """Particle trajectories of a population of policies, under common random numbers.
 
-        For a gradient-free search (CMA-ES): member ``p`` is ``policy`` with the
-        parameters ``params[name][p]`` (the others as they are), evaluated for all
+        For a gradient-free search (CMA-ES): member ``s`` is ``policy`` with the
+        parameters ``params[name][s]`` (the others as they are), evaluated for all
         members at once (``torch.func.vmap``). Every member sees the same start
         particles and the same draws of the model's noise, those that :meth:`rollout`
-        would draw now, so member ``p``'s trajectories are :meth:`rollout`'s for its
+        would draw now, so member ``s``'s trajectories are :meth:`rollout`'s for its
         parameters (to round-off) and the members differ by their parameters alone.
 
         Args:
             model: the dynamics model.
             policy: the policy module (its forward pass on states `... x D_pi`).
-            params: `P x ...` values for some of ``policy``'s parameters, by name.
-            x0: the start: :class:`Particles` (used as they are, `M x D`) or a
+            params: `S x ...` values for some of ``policy``'s parameters, by name.
+            x0: the start: :class:`Particles` (used as they are, `N x D`) or a
                 Gaussian with mean `D` (``num_particles`` draws).
             horizon: ``T``.
             augment: as for :meth:`rollout`.
             policy_dims: as for :meth:`rollout`.
 
         Returns:
-            ``T + 1`` tensors `P x M x D` (no gradient).
+            ``T + 1`` tensors `S x N x D` (no gradient).
 
         Raises:
             ValueError: ``params`` is empty, names no parameter of ``policy``, or its
@@ -384,7 +384,7 @@ class ParticleSampling(Propagator):
         if horizon < 0:
             raise ValueError(f"horizon must be non-negative, got {horizon}")
         if not params:
-            raise ValueError("params is empty: give P values for at least one parameter")
+            raise ValueError("params is empty: give S values for at least one parameter")
         known = dict(policy.named_parameters())
         unknown = sorted(set(params) - set(known))
         if unknown:
@@ -395,9 +395,9 @@ class ParticleSampling(Propagator):
         for name, v in params.items():
             if tuple(v.shape[1:]) != tuple(known[name].shape):
                 raise ValueError(
-                    f"params[{name!r}] is {tuple(v.shape)}, not P x {tuple(known[name].shape)}"
+                    f"params[{name!r}] is {tuple(v.shape)}, not S x {tuple(known[name].shape)}"
                 )
-        (P,) = sizes
+        (S,) = sizes
         if not isinstance(x0, Particles) and x0.mean.dim() != 1:
             raise ValueError(
                 f"population_rollout takes one Gaussian or Particles, got batch "
@@ -409,7 +409,7 @@ class ParticleSampling(Propagator):
             x0.samples if isinstance(x0, Particles) else x0.sample(self.num_particles, generator=g)
         )
         act = vmap(lambda theta, z: functional_call(policy, theta, (z,)))
-        xs = xs0.expand(P, *xs0.shape)
+        xs = xs0.expand(S, *xs0.shape)
         states = [xs]
         k = model.carry()
         for _ in range(horizon):
@@ -423,7 +423,7 @@ class ParticleSampling(Propagator):
                 model, zu.reshape(-1, zu.shape[-1]), noise=self.observation_noise
             )
             E = mean.shape[-1]
-            delta = mean.reshape(P, -1, E) + std.reshape(P, -1, E) * eps
+            delta = mean.reshape(S, -1, E) + std.reshape(S, -1, E) * eps
             xs = (xs if k is None else k * xs) + delta
             states.append(xs)
         return states
