@@ -266,6 +266,10 @@ def test_parse_seeds_and_bad_config():
             CompassGaitConfig(**{field: value}).validate()
     with pytest.raises(ValueError, match="needs propagator='particles'"):
         CompassGaitConfig(optimizer="cmaes").validate()
+    prop = cg.make_learner(
+        CompassGaitConfig(propagator="particles", fresh_random_numbers=True, progress=False)
+    ).propagator
+    assert not prop.common_random_numbers
     with pytest.raises(ValueError, match="backend"):
         run_study(CompassGaitConfig(), [0], backend="slurm")
 

@@ -1126,6 +1126,17 @@ def test_cmaes_optimizer_finds_a_better_policy_reproducibly():
     summary = last.optimize_policy()
     with torch.no_grad():
         assert last.objective().item() == pytest.approx(summary["objective_after"], rel=1e-10)
+    # fresh draws every generation (members still share them): reproducible too, and
+    # exploration is allowed whatever the particles' gradient estimator (none is used)
+    fresh = []
+    for _ in range(2):
+        prop = tp.ParticleSampling(10, gradient="likelihood_ratio", common_random_numbers=False)
+        lr = make_learner(prop, keep="last", exploration=-0.2, **cfg)
+        lr.initial_data()
+        lr.fit_model()
+        assert math.isfinite(lr.optimize_policy()["objective_after"])
+        fresh.append(_flat(lr.policy))
+    torch.testing.assert_close(fresh[0], fresh[1], rtol=0, atol=0)
     # the loop runs with it
     records = make_learner(tp.ParticleSampling(10), **cfg).learn(2)
     assert records[-1]["incurred_cost"] < 0.6

@@ -559,6 +559,7 @@ class PILCO:
             raise TypeError("augment must implement __call__(Gaussian) and points(Tensor)")
         if (
             self.config.exploration
+            and self.config.optimizer != "cmaes"  # it takes no gradient
             and isinstance(propagator, ParticleSampling)
             and propagator.gradient != "reparameterization"
         ):

@@ -39,7 +39,11 @@ PROPAGATORS = ("moment_matching", "particles", "linearization")
 
 
 def make_propagator(
-    name: str, num_particles: int = 200, seed: int = 0, gradient: str = "reparameterization"
+    name: str,
+    num_particles: int = 200,
+    seed: int = 0,
+    gradient: str = "reparameterization",
+    fresh_random_numbers: bool = False,
 ):
     """A propagator by name.
 
@@ -50,6 +54,9 @@ def make_propagator(
         gradient: the particles' gradient estimator (``ParticleSampling(gradient=...)``);
             any but the pathwise default draws fresh random numbers at every evaluation
             (it estimates the expected objective's gradient, for Adam).
+        fresh_random_numbers: the particles draw fresh random numbers at every
+            evaluation with the pathwise gradient too (a CMA-ES population: every
+            generation is valued on new draws, so that it cannot fit one set).
 
     Returns:
         The :class:`~torchpilco.Propagator`.
@@ -59,7 +66,7 @@ def make_propagator(
     if name == "moment_matching":
         return MomentMatching()
     if name == "particles":
-        crn = gradient == "reparameterization"
+        crn = gradient == "reparameterization" and not fresh_random_numbers
         return ParticleSampling(
             num_particles=num_particles, seed=seed, gradient=gradient, common_random_numbers=crn
         )

@@ -79,8 +79,12 @@ class CartPoleConfig:
         policy_parametrization: ``"targets"`` (PILCO's pseudo-targets) or ``"weights"``
             (see :class:`~torchpilco.policies.RBFPolicy`).
         cost_width: ``a`` of the saturating cost.
-        optimizer: ``"lbfgs"`` or ``"adam"``.
+        optimizer: ``"lbfgs"``, ``"adam"`` or ``"cmaes"`` (``PILCOConfig.optimizer``;
+            CMA-ES needs ``propagator="particles"``).
         adam_lr: Adam's learning rate.
+        cmaes_generations: CMA-ES generations per optimisation.
+        cmaes_popsize: CMA-ES members per generation.
+        cmaes_sigma: CMA-ES's initial step size.
         policy_iterations: L-BFGS iterations (Adam steps) per optimisation.
         policy_max_evals: objective evaluations per optimisation (L-BFGS).
         restarts: optimisation restarts.
@@ -109,6 +113,9 @@ class CartPoleConfig:
     cost_width: float = 0.25
     optimizer: str = "lbfgs"
     adam_lr: float = 0.01
+    cmaes_generations: int = 100
+    cmaes_popsize: int = 16
+    cmaes_sigma: float = 0.3
     policy_iterations: int = 100
     policy_max_evals: int = 150
     restarts: int = 0
@@ -181,6 +188,9 @@ def make_learner(config: CartPoleConfig):
         initial_rollout_steps=int(round(config.initial_random_seconds / config.dt)),
         optimizer=config.optimizer,
         adam_lr=config.adam_lr,
+        cmaes_generations=config.cmaes_generations,
+        cmaes_popsize=config.cmaes_popsize,
+        cmaes_sigma=config.cmaes_sigma,
         keep=optimizer_keep(prop),
         policy_iterations=config.policy_iterations,
         policy_max_evals=config.policy_max_evals,

@@ -169,6 +169,9 @@ class CompassGaitConfig:
             ``"likelihood_ratio"`` or ``"total_propagation"`` (the latter two with fresh
             random numbers at every evaluation: use them with ``optimizer="adam"``; the
             optimisation then keeps its last point, not its luckiest).
+        fresh_random_numbers: the particles draw new random numbers at every
+            evaluation (with ``optimizer="cmaes"``: every generation; the search then
+            keeps the search distribution's mean, not its luckiest member).
         out: output folder (checkpoint, learning curve, figures, summary).
         recording: ``.rrd`` path; ``"auto"``: ``<out>/run.rrd``; ``"none"``: none.
         resume: continue from the checkpoint in ``out``.
@@ -327,6 +330,7 @@ class CompassGaitConfig:
     propagator: str = "moment_matching"
     num_particles: int = 100
     particle_gradient: str = "reparameterization"
+    fresh_random_numbers: bool = False
     out: str = "runs/compass_gait"
     recording: str = "auto"
     resume: bool = False
@@ -688,7 +692,11 @@ def parse_seeds(text: str | Sequence[int]) -> list[int]:
 
 def _make_propagator(config: CompassGaitConfig):
     return make_propagator(
-        config.propagator, config.num_particles, config.seed, config.particle_gradient
+        config.propagator,
+        config.num_particles,
+        config.seed,
+        config.particle_gradient,
+        config.fresh_random_numbers,
     )
 
 
