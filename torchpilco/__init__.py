@@ -29,6 +29,18 @@ from torchpilco.propagation import (
 
 __version__ = "0.1.0"
 
+#: the learning loop, imported on first use (it brings gymnasium and tqdm)
+_LAZY = {"PILCO": "torchpilco.pilco", "PILCOConfig": "torchpilco.pilco"}
+
+
+def __getattr__(name: str):
+    if name in _LAZY:
+        import importlib
+
+        return getattr(importlib.import_module(_LAZY[name]), name)
+    raise AttributeError(f"module 'torchpilco' has no attribute {name!r}")
+
+
 __all__ = [
     "AngleFeatures",
     "AugmentedCost",
@@ -45,6 +57,8 @@ __all__ = [
     "LinearPolicy",
     "Linearization",
     "MomentMatching",
+    "PILCO",
+    "PILCOConfig",
     "ParticleSampling",
     "Particles",
     "Policy",
