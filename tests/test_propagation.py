@@ -705,3 +705,17 @@ def test_population_rollout_rejects_bad_members():
         prop.population_rollout(dyn, policy, {"centres": c[None]}, mix, 2)
     with pytest.raises(ValueError, match="non-negative"):
         prop.population_rollout(dyn, policy, {"centres": c[None]}, x0, -1)
+
+
+def test_population_benchmark_runs_and_agrees():
+    """benchmarks/population.py: the population and one-by-one rollouts agree at round-off."""
+    import importlib.util
+    import os
+
+    path = os.path.join(os.path.dirname(__file__), "..", "benchmarks", "population.py")
+    spec = importlib.util.spec_from_file_location("population_benchmark", path)
+    assert spec is not None and spec.loader is not None
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    r = mod.measure(2, 30, particles=4, members=3, repeats=1)
+    assert r["diff_1"] < 1e-10 and r["together"] > 0 and r["one_by_one"] > 0
