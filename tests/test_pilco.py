@@ -1126,6 +1126,24 @@ def test_cmaes_optimizer_finds_a_better_policy_reproducibly():
     summary = last.optimize_policy()
     with torch.no_grad():
         assert last.objective().item() == pytest.approx(summary["objective_after"], rel=1e-10)
+    # ... unless the start is better: a search led astray (here by a fake objective in
+    # the generations, least at weight 0 and bias -pi/2: u = -1, away from the target)
+    # keeps where it started
+    wild = make_learner(tp.ParticleSampling(10), keep="last", **cfg)
+    wild.initial_data()
+    wild.fit_model()
+    start = _flat(wild.policy)
+    with torch.no_grad():
+        before = wild.objective().item()
+    real = wild.population_objective
+    astray = torch.tensor([0.0, -math.pi / 2])
+    wild.population_objective = lambda th: (
+        ((th - astray) ** 2).sum(-1) if th.shape[0] == 6 else real(th)
+    )
+    summary = wild.optimize_policy()
+    assert summary["evaluations"] == 1 + 8 * 6  # it did search
+    assert summary["objective_after"] == pytest.approx(before, rel=1e-10)
+    torch.testing.assert_close(_flat(wild.policy), start, rtol=0, atol=0)
     # fresh draws every generation (members still share them): reproducible too, and
     # exploration is allowed whatever the particles' gradient estimator (none is used)
     fresh = []

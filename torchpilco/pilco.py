@@ -1114,7 +1114,9 @@ class PILCO:
            :meth:`population_objective`; a non-finite value ranks below every finite
            one (counted as rejected).
         3. ``keep="best"``: the best member evaluated; ``"last"``: the search
-           distribution's final mean, valued again.
+           distribution's final mean, valued again beside the start on the same draws,
+           and kept only if it is no worse (a noisy search that drifted from a good
+           start, on a model that now knows more, does not throw the start away).
 
         Returns:
             The dict of :meth:`_optimize_once` (``evals`` counts members).
@@ -1178,8 +1180,11 @@ class PILCO:
         theta = best["theta"]
         info["best"] = best["value"]
         if cfg.keep == "last" and not info["crashes"]:
-            theta = torch.as_tensor(es.result.xfavorite)
-            info["best"] = float(self.population_objective(theta[None])[0])
+            mean = torch.as_tensor(es.result.xfavorite)
+            pair = self.population_objective(torch.stack([mean, theta0]))
+            info["kept_start"] = not bool(pair[0] <= pair[1])
+            theta = theta0 if info["kept_start"] else mean
+            info["best"] = float(pair[1] if info["kept_start"] else pair[0])
         with torch.no_grad():
             i = 0
             for p in params:
