@@ -171,7 +171,8 @@ class CompassGaitConfig:
             optimisation then keeps its last point, not its luckiest).
         fresh_random_numbers: the particles draw new random numbers at every
             evaluation (with ``optimizer="cmaes"``: every generation; the search then
-            keeps the search distribution's mean, not its luckiest member).
+            keeps the search distribution's mean, not its luckiest member, where that
+            mean is no worse than the start on the same draws).
         out: output folder (checkpoint, learning curve, figures, summary).
         recording: ``.rrd`` path; ``"auto"``: ``<out>/run.rrd``; ``"none"``: none.
         resume: continue from the checkpoint in ``out``.
