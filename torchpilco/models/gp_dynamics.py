@@ -435,7 +435,7 @@ class GPDynamicsModel(nn.Module):
     def _gp_posterior(self, inputs: Tensor) -> tuple[Tensor, Tensor]:
         """:meth:`posterior` at `m x gp_input_dim` inputs, unchecked."""
         c = self.cache
-        k = self._gp_kernel(inputs)
+        k = self._gp_kernel(inputs, c)
         mean = (k * c.beta[:, None, :]).sum(-1)  # E x m
         var = c.signal_var[:, None] - QuadForm.apply(k, c.iK)
         return mean.mT, var.mT.clamp_min(0)
@@ -443,12 +443,13 @@ class GPDynamicsModel(nn.Module):
     def _gp_mean(self, inputs: Tensor) -> Tensor:
         """The mean of :meth:`_gp_posterior` alone (the same value, without the variance's
         `E x m x n x n` product), `m x E`."""
-        k = self._gp_kernel(inputs)
-        return (k * self.cache.beta[:, None, :]).sum(-1).mT
-
-    def _gp_kernel(self, inputs: Tensor) -> Tensor:
-        """``k_a(x_i, X)``, `E x m x n`, at `m x gp_input_dim` inputs."""
         c = self.cache
+        return (self._gp_kernel(inputs, c) * c.beta[:, None, :]).sum(-1).mT
+
+    @staticmethod
+    def _gp_kernel(inputs: Tensor, c: ModelCache) -> Tensor:
+        """``k_a(x_i, X)``, `E x m x n`, at `m x gp_input_dim` inputs, from the cache ``c``
+        (taken once by the caller: :attr:`cache` compares the hyper-parameters each time)."""
         return c.signal_var[:, None, None] * torch.exp(
             -0.5 * _sq_dist(inputs, c.X, c.inv_lengthscale_sq)
         )
