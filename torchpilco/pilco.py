@@ -871,15 +871,20 @@ class PILCO:
         :attr:`past_models` (``config.objective_models``), the mean of that value under
         the current GP and each of them."""
         start = self.search_state()[0]
-        b = self.config.exploration
         values = []
         for model in [self.model, *self.past_models]:
             _, mean, var = self.predict(initial_state=start, model=model)
-            # below 1e-16 (a near-certain cost, e.g. at x_0) the bonus is flat: sqrt's
-            # slope at 0 would be infinite
-            bonus = b * var.clamp_min(1e-16).sqrt() if b else 0.0
-            values.append((mean + bonus).mean())
+            values.append(self._with_exploration(mean, var).mean())
         return values[0] if len(values) == 1 else torch.stack(values).mean()
+
+    def _with_exploration(self, mean: Tensor, var: Tensor) -> Tensor:
+        """``E[c] + b std[c]`` per step (``b = config.exploration``), any shape."""
+        b = self.config.exploration
+        if not b:
+            return mean
+        # below 1e-16 (a near-certain cost, e.g. at x_0) the bonus is flat: sqrt's
+        # slope at 0 would be infinite
+        return mean + b * var.clamp_min(1e-16).sqrt()
 
     @torch.no_grad()
     def population_objective(self, theta: Tensor) -> Tensor:
@@ -918,23 +923,20 @@ class PILCO:
             raise ValueError(
                 f"theta must be `S x {K}` (the policy's parameters), got {tuple(theta.shape)}"
             )
-        params, i = {}, 0
-        for name, p in named:
-            params[name] = theta[:, i : i + p.numel()].reshape(theta.shape[0], *p.shape)
-            i += p.numel()
+        chunks = theta.split([p.numel() for _, p in named], -1)
+        params = {
+            name: v.reshape(theta.shape[0], *p.shape)
+            for (name, p), v in zip(named, chunks, strict=True)
+        }
         # 2. each model's rollout of all members, and the cost per step over the particles
         start = self.search_state()[0]
-        b = self.config.exploration
         values = []
         for model in [self.model, *self.past_models]:
             states = self.propagator.population_rollout(
                 model, self.policy, params, start, self.horizon, self.augment, self.policy_dims
             )
             c = torch.stack([self.cost(x) for x in states])  # `T+1 x S x N`
-            value = c.mean(-1)
-            if b:
-                value = value + b * c.var(-1).clamp_min(1e-16).sqrt()
-            values.append(value.mean(0))
+            values.append(self._with_exploration(c.mean(-1), c.var(-1)).mean(0))
         return values[0] if len(values) == 1 else torch.stack(values).mean(0)
 
     # -- optimisation -------------------------------------------------------------------
@@ -1129,7 +1131,7 @@ class PILCO:
             ) from err
         cfg = self.config
         params = _policy_params(self.policy)
-        theta0 = torch.cat([p.detach().reshape(-1) for p in params])
+        theta0 = torch.nn.utils.parameters_to_vector(params).detach()
         rng = np.random.default_rng(int(self.rng.integers(2**63 - 1)))
         es = cma.CMAEvolutionStrategy(
             theta0.numpy(),
@@ -1185,11 +1187,8 @@ class PILCO:
             info["kept_start"] = not bool(pair[0] <= pair[1])
             theta = theta0 if info["kept_start"] else mean
             info["best"] = float(pair[1] if info["kept_start"] else pair[0])
-        with torch.no_grad():
-            i = 0
-            for p in params:
-                p.copy_(theta[i : i + p.numel()].reshape(p.shape))
-                i += p.numel()
+        chunks = theta.to(theta0).split([p.numel() for p in params])
+        _restore(params, [v.reshape(p.shape) for p, v in zip(params, chunks, strict=True)])
         info["crashed"] = bool(info["crashes"])
         return info
 
