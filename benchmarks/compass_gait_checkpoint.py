@@ -22,7 +22,11 @@ this script measures, for its policy (``--policy last``) or its best trial's
    that very start beside the models' prediction from it (a Gaussian at that state with
    variance 1e-8, so that the spread is the model's own): does the model tell the
    starts that fail from the others?
-4. ``--png``: the per-step curves as a figure; ``--json``: all numbers.
+4. ``--mean-path``: from the first start of 1., the state every 0.5 s on the true
+   walker beside the path of each GP's mean (``x_{t+1} = x_t + E[Delta]`` under the
+   policy, without the spread particles add): does the model's mean walk where the
+   walker walks, and where do they part?
+5. ``--png``: the per-step curves as a figure; ``--json``: all numbers.
 
 Usage::
 
@@ -195,6 +199,25 @@ def start_predictions(
     return rows
 
 
+def mean_path(learner, model, x0: torch.Tensor) -> np.ndarray:
+    """`(T+1) x D` path of ``model``'s mean from the point ``x0`` (`D`) under the
+    learner's policy over its horizon ``T``: ``x_{t+1} = K x_t + E[Delta | z_t, u_t]``
+    (``z_t`` the augmented state, ``u_t = pi(z_t)``), the model's expected step
+    without its spread."""
+    xs = x0.to(learner.dtype)[None]
+    path = [xs[0]]
+    dims = learner.policy_dims
+    with torch.no_grad():
+        for _ in range(learner.horizon):
+            zs = learner.augment.points(xs) if learner.augment is not None else xs
+            u = learner.policy(zs if dims is None else zs[..., list(dims)])
+            mean, _ = model.posterior(torch.cat([zs, u], -1))
+            k = model.carry()
+            xs = (xs if k is None else k * xs) + mean
+            path.append(xs[0])
+    return torch.stack(path).numpy()
+
+
 def plot(curves: dict[str, np.ndarray], dt: float, path: str, title: str) -> str:
     """The per-step cost curves against time (a PNG)."""
     import matplotlib
@@ -234,6 +257,11 @@ def main(argv=None) -> dict[str, Any]:
         default=0,
         metavar="N",
         help="the models' prediction from N starts that pass the test and N that fail it",
+    )
+    ap.add_argument(
+        "--mean-path",
+        action="store_true",
+        help="the GPs' mean path from the first start beside the walker's, every 0.5 s",
     )
     ap.add_argument("--png", default="", help="write the cost curves here")
     ap.add_argument("--json", default="", help="write the numbers here")
@@ -278,6 +306,15 @@ def main(argv=None) -> dict[str, Any]:
         for name, model in models.items()
         if args.start_predictions
     }
+    paths: dict[str, list[list[float]]] = {}
+    if args.mean_path:
+        env = cg.make_env(cfg)
+        walked = cg.walk(env, learner._policy_action, cfg.test_seconds, seed=args.seed_base)
+        env.close()
+        paths["true walker"] = np.asarray(walked["states"])[: learner.horizon + 1].tolist()
+        x0 = torch.as_tensor(true["start"][0], dtype=torch.float64)
+        for name, model in models.items():
+            paths[f"{name}: mean"] = mean_path(learner, model, x0).tolist()
     T = learner.horizon
     row = {
         "checkpoint": ck,
@@ -299,6 +336,7 @@ def main(argv=None) -> dict[str, Any]:
         "starts_time": true["time"],
         "starts_x0": true["start"],
         "start_predictions": by_start,
+        "mean_paths": paths,
     }
     print(
         f"{ck} (iteration {row['iteration']}, {args.policy} policy, "
@@ -322,6 +360,14 @@ def main(argv=None) -> dict[str, Any]:
                 f"{k.replace('_', ' ')} {np.mean([r[k] for r in group]):.3f}" for k in keys
             )
             print(f"    {len(group):3d} starts that {label}: {means}")
+    if paths:
+        every = max(1, round(0.5 / cfg.dt))
+        print(f"  the state from the first start, every {every * cfg.dt:g} s:")
+        for name, path in paths.items():
+            print(f"    {name}:")
+            for t in range(0, len(path), every):
+                cells = " ".join(f"{v:6.2f}" for v in path[t])
+                print(f"      {t * cfg.dt:5.1f} s  {cells}")
     if args.png:
         plot(curves, cfg.dt, args.png, f"iteration {row['iteration']}: {k}/{n} starts walk")
     if args.json:

@@ -260,6 +260,7 @@ def test_parse_seeds_and_bad_config():
         ("particle_gradient", "pathwise"),
         ("initial_horizon_seconds", -1.0),
         ("horizon_increment_seconds", 0.04),
+        ("trial_extra_seconds", -1.0),
         ("search_initial_var", -1e-3),
     ):
         with pytest.raises(ValueError, match=field):
@@ -290,8 +291,9 @@ def test_particle_gradient_setting_reaches_the_learner():
 
 
 def test_growing_horizon_and_exploration_settings_reach_the_learner():
-    """``initial_horizon_seconds`` and ``horizon_increment_seconds`` become the learner's
-    first horizon and step in control periods; ``horizon_seconds`` stays the most;
+    """``initial_horizon_seconds``, ``horizon_increment_seconds`` and
+    ``trial_extra_seconds`` become the learner's first horizon, its step and the
+    trials' extra steps in control periods; ``horizon_seconds`` stays the most;
     ``exploration`` is the objective's ``b``."""
     cfg = CompassGaitConfig(
         horizon_seconds=5.0, initial_horizon_seconds=2.0, horizon_increment_seconds=1.0
@@ -301,6 +303,9 @@ def test_growing_horizon_and_exploration_settings_reach_the_learner():
     assert learner.config.horizon_increment == 10
     fixed = cg.make_learner(CompassGaitConfig(horizon_seconds=5.0))
     assert fixed.horizon == fixed.max_horizon == 50 and fixed.config.horizon_increment == 0
+    assert fixed.config.trial_extra_steps == 0
+    longer = cg.make_learner(CompassGaitConfig(trial_extra_seconds=1.5))
+    assert longer.config.trial_extra_steps == 15
     assert fixed.config.exploration == 0.0
     assert cg.make_learner(CompassGaitConfig(exploration=-0.2)).config.exploration == -0.2
 

@@ -213,7 +213,9 @@ def test_checkpoint_diagnosis_of_a_smoke_run(tmp_path):
     cg.run(cfg)
     png, js = tmp_path / "check.png", tmp_path / "check.json"
     argv = ["--run", str(out), "--starts", "3", "--particles", "50", "--refit"]
-    row = check.main([*argv, "--png", str(png), "--json", str(js), "--start-predictions", "2"])
+    row = check.main(
+        [*argv, "--png", str(png), "--json", str(js), "--start-predictions", "2", "--mean-path"]
+    )
     assert png.stat().st_size > 0 and json.loads(js.read_text())["starts"] == 3
     T = cfg.effective().horizon
     assert set(row["curves"]) == {
@@ -252,6 +254,18 @@ def test_checkpoint_diagnosis_of_a_smoke_run(tmp_path):
             with torch.no_grad():
                 mm = learner.predict(initial_state=start)[1].mean().item()
             assert rows[0]["moment_matching"] == pytest.approx(mm, rel=1e-10)
+    # the mean paths: from the first start; one step of the GP's mean is moment
+    # matching's from (nearly) that point
+    paths = row["mean_paths"]
+    assert set(paths) == {"true walker", "checkpoint's GP: mean", "refitted GP: mean"}
+    for name, path in paths.items():
+        assert path[0] == pytest.approx(row["starts_x0"][0], abs=1e-12), name
+        assert len(path) <= T + 1 and (name == "true walker" or len(path) == T + 1)
+    x0 = torch.tensor(row["starts_x0"][0])
+    point = Gaussian(x0, 1e-12 * torch.eye(x0.numel(), dtype=torch.float64))
+    with torch.no_grad():
+        step = learner.predict(initial_state=point)[0][1].mean
+    assert paths["checkpoint's GP: mean"][1] == pytest.approx(step.tolist(), rel=1e-6, abs=1e-9)
     for name, c in row["curves"].items():
         assert c[0] == pytest.approx(row["curves"]["true walker"][0], abs=0.05), name
     assert 0 <= row["successes"] <= 3

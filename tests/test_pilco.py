@@ -457,6 +457,50 @@ def test_fixed_horizon_by_default_and_bad_curricula_rejected():
         make_learner(initial_horizon=0)
 
 
+def test_trials_run_extra_steps_beyond_the_horizon_which_the_prediction_covers(tmp_path):
+    """``trial_extra_steps``: every trial runs that much past the horizon; the record's
+    prediction and incurred cost cover the same steps, the objective the horizon alone;
+    the horizon grows from trials that last it; a resumed run is the uninterrupted one."""
+    extra = 2
+    cfg = dict(initial_horizon=3, horizon_increment=2, trial_extra_steps=extra, **_QUICK)
+    learner = make_learner(**cfg)
+    learner.learn(2, checkpoint_dir=tmp_path / "full")
+    assert learner.episodes[0].num_steps == 3  # the random rollout: the horizon alone
+    assert [r["horizon"] for r in learner.records] == [3, 5] and learner.horizon == 7
+    trials = [e for e in learner.episodes if not e.random]
+    for r, ep in zip(learner.records, trials, strict=True):
+        T = r["horizon"] + extra
+        assert r["trial_steps"] == T and ep.num_steps == T
+        assert np.asarray(r["actual_states"]).shape == (T + 1, 1)
+        assert np.asarray(r["pred_state_mean"]).shape == (T + 1, 1)
+        assert len(r["pred_cost_mean"]) == T + 1
+        assert r["predicted_cost"] == pytest.approx(np.mean(r["pred_cost_mean"]), rel=1e-12)
+        assert r["incurred_cost"] == pytest.approx(float(ep.costs.mean()), rel=1e-12)
+        assert r["trial_score"] == trial_score(ep, T, None)
+    # the objective stays over the horizon: (T+1) expected costs, T = 7
+    with torch.no_grad():
+        _, mean, _ = learner.predict()
+        assert mean.shape == (8,)
+        assert learner.objective().item() == pytest.approx(mean.mean().item(), rel=1e-12)
+        assert learner.predict(steps=9)[1].shape == (10,)
+    # resume after one iteration: the same trials and records
+    split = make_learner(**cfg)
+    split.learn(1, checkpoint_dir=tmp_path / "split")
+    resumed = make_learner(**cfg)
+    resumed.learn(2, checkpoint_dir=tmp_path / "split", resume=True)
+    for a, b in zip(resumed.episodes, learner.episodes, strict=True):
+        assert torch.equal(a.states, b.states)
+    for ra, rb in zip(resumed.records, learner.records, strict=True):
+        for key in (*_SAME, "trial_steps"):
+            assert ra[key] == rb[key], key
+    # off by default: a trial is the horizon
+    plain = make_learner(**_QUICK)
+    plain.learn(1)
+    assert plain.records[0]["trial_steps"] == plain.horizon == plain.episodes[-1].num_steps
+    with pytest.raises(ValueError, match="trial_extra_steps"):
+        make_learner(trial_extra_steps=-1)
+
+
 def test_trial_score_costs_an_early_end_as_staying_there():
     costs = torch.tensor([0.5, 0.2, 0.9])
     ep = Episode(torch.zeros(3, 1), torch.zeros(2, 1), costs, random=False, seed=0)
@@ -561,8 +605,38 @@ def test_start_states_join_p_x0_in_the_objective_only(tmp_path):
     for bad in (dict(start_states=-1), dict(start_state_var=0.0)):
         with pytest.raises(ValueError, match=next(iter(bad))):
             make_learner(**bad)
-    with pytest.raises(ValueError, match="start_states"):
-        make_learner(tp.ParticleSampling(num_particles=10), start_states=2)
+
+
+def test_start_states_with_particles_draw_the_start_from_the_mixture(tmp_path):
+    """With particles, the objective's start is `N` particles of the mixture, particle
+    ``i`` from component ``i mod (1+K)``, the same draws throughout one search (so the
+    objective and population_objective agree), new ones at the next iteration."""
+    N, K, v = 12, 2, 1e-6
+    learner = make_learner(tp.ParticleSampling(N), start_states=K, start_state_var=v, **_QUICK)
+    assert learner.search_state()[0] is learner.initial_state  # no trial yet
+    learner.learn(1, checkpoint_dir=tmp_path)
+    start, steps = learner.search_state()
+    assert isinstance(start, tp.Particles) and start.samples.shape == (N, 1)
+    ep = learner.episodes[learner.best_trial["episode"]]
+    means = torch.cat([learner.initial_state.mean[None], ep.states[steps]])  # `(1+K) x 1`
+    which = torch.arange(N) % (1 + K)
+    # p(x_0)'s particles within its spread (sd 0.05), the trial's within sqrt(v)
+    err = (start.samples - means[which]).abs()[:, 0]
+    assert float(err[which == 0].max()) < 4 * 0.05
+    assert float(err[which > 0].max()) < 5 * v**0.5
+    # one search, one set of draws: the objective is deterministic and population agrees
+    again = learner.search_state()[0]
+    assert torch.equal(again.samples, start.samples)
+    with torch.no_grad():
+        J = learner.objective().item()
+        theta = _flat(learner.policy)[None]
+        assert learner.population_objective(theta).item() == pytest.approx(J, rel=1e-12)
+    # the same start after a resume; new draws at the next iteration
+    resumed = make_learner(tp.ParticleSampling(N), start_states=K, start_state_var=v, **_QUICK)
+    resumed.resume(tmp_path)
+    assert torch.equal(resumed.search_state()[0].samples, start.samples)
+    learner.learn(2)
+    assert not torch.equal(learner.search_state()[0].samples, start.samples)
 
 
 def test_objective_models_average_the_objective_over_the_last_fits(tmp_path):
@@ -1031,7 +1105,7 @@ def test_mixture_initial_state_averages_the_component_objectives():
     J = learner.objective()
     grads = torch.autograd.grad(J, list(learner.policy.parameters()))
     assert all(torch.isfinite(g).all() for g in grads)
-    arrays = learner._prediction_arrays()
+    arrays = learner._prediction_arrays(learner.horizon)
     assert len(arrays["state_mean"]) == 9 and len(arrays["state_mean"][0]) == 1
 
 

@@ -148,6 +148,15 @@ class PILCOConfig:
             whole current horizon (no fall, no other termination), up to the
             learner's ``horizon`` (0: a fixed horizon). A curriculum: a policy that
             already survives ``T`` steps is asked to go on for longer.
+        trial_extra_steps: steps every trial runs beyond the horizon (0: a trial is
+            the horizon, PILCO). The data then show the model what follows the
+            horizon's end, where a policy optimised over ``T`` steps is free to fail
+            (a gait that falls just after it), before a longer horizon asks the search
+            about it. The record's prediction covers the trial (``T +
+            trial_extra_steps`` steps), so predicted and incurred cost are over the same
+            steps; the objective stays over ``T``. The horizon grows
+            (``horizon_increment``) when every trial lasts at least ``T`` steps, and
+            trials are scored (:func:`trial_score`) over their own length.
         warm_start: the policy each optimisation starts from. ``"last"``: the policy
             of the last trial (PILCO). ``"best_trial"``: the policy whose trial so far
             incurred the lowest cost per step (:func:`trial_score`: a trial that ended
@@ -168,7 +177,12 @@ class PILCOConfig:
             on from the states of its best trial, not only from the start, is asked
             for what a periodic task (a gait) needs beyond the horizon. The predicted
             cost recorded before each trial stays that of ``p(x_0)``. Gaussian
-            propagators only (the mixture is propagated component by component).
+            propagators propagate the mixture component by component; for
+            :class:`~torchpilco.ParticleSampling` the start is the propagator's
+            ``N`` particles drawn from it, particle ``i`` from component ``i mod
+            (1 + start_states)`` (so an equal share each when ``1 + start_states``
+            divides ``N``), the same draws for every evaluation of one search (seeded
+            by the loop's seed and the iteration).
         start_state_var: see ``start_states``.
         objective_models: ``M``, the GPs the policy search's objective averages over:
             the one fitted to all data and the fits of the ``M - 1`` iterations before
@@ -242,6 +256,7 @@ class PILCOConfig:
     exploration: float = 0.0
     initial_horizon: int | None = None
     horizon_increment: int = 0
+    trial_extra_steps: int = 0
     warm_start: str = "last"
     termination_cost: float | None = None
     start_states: int = 0
@@ -293,6 +308,10 @@ class PILCOConfig:
         if self.horizon_increment < 0:
             raise ValueError(
                 f"horizon_increment must be non-negative, got {self.horizon_increment}"
+            )
+        if self.trial_extra_steps < 0:
+            raise ValueError(
+                f"trial_extra_steps must be non-negative, got {self.trial_extra_steps}"
             )
         if self.policy_iterations < 1:
             raise ValueError(f"policy_iterations must be positive, got {self.policy_iterations}")
@@ -539,11 +558,6 @@ class PILCO:
                     f"{name} is {start.dim}-dimensional but observations are "
                     f"{self.state_dim}-dimensional"
                 )
-        if self.config.start_states and isinstance(propagator, ParticleSampling):
-            raise ValueError(
-                "start_states > 0 needs a Gaussian propagator (the objective's start is a "
-                "mixture of Gaussians)"
-            )
         if event_guard is not None and isinstance(propagator, MomentMatching):
             raise ValueError(
                 "an event input (event_guard) needs particles or the linearisation: "
@@ -771,6 +785,7 @@ class PILCO:
         policy: nn.Module | None = None,
         initial_state: Gaussian | None = None,
         model: GPDynamicsModel | None = None,
+        steps: int | None = None,
     ) -> tuple[list[Gaussian], Tensor, Tensor]:
         """Predicted states and expected costs under the model (differentiable).
 
@@ -779,6 +794,7 @@ class PILCO:
             initial_state: the start (default: ``p(x_0)``, :attr:`initial_state`).
             model: the dynamics model (default: the learner's current fit,
                 :attr:`model`; e.g. one of :attr:`past_models`).
+            steps: ``T``, the steps to predict (default: :attr:`horizon`).
 
         Returns:
             ``(states, cost_mean, cost_var)``: the ``T + 1`` state distributions and
@@ -792,7 +808,7 @@ class PILCO:
             model,
             policy,  # type: ignore[arg-type]
             self.initial_state if initial_state is None else initial_state,
-            self.horizon,
+            self.horizon if steps is None else steps,
             self.augment,
             self.policy_dims,
         )
@@ -839,7 +855,10 @@ class PILCO:
             trial yet); else the equal-weight mixture (mean `(1+K) x D`) of ``p(x_0)``
             and ``N(x_t, start_state_var I)`` at the best trial's steps ``t`` in
             ``steps`` (``K`` of them: ``round(k T_ep / (start_states + 1))``, ``k = 1 ..
-            start_states``, without repeats or ``t = 0``).
+            start_states``, without repeats or ``t = 0``). With
+            :class:`~torchpilco.ParticleSampling`, :class:`~torchpilco.Particles`
+            (`N x D`) drawn from that mixture, particle ``i`` from component ``i mod
+            (1+K)``, from a generator seeded by ``config.seed`` and :attr:`iteration`.
         """
         K = self.config.start_states
         if not K or self.best_trial is None:
@@ -861,7 +880,19 @@ class PILCO:
         # built at every evaluation of the objective: its parts are valid already
         # (p(x_0) was checked, v > 0), so no factorisation to check them again
         mix = Gaussian(torch.cat([m0, means]), torch.cat([S0, covs]), validate=False)
+        if isinstance(self.propagator, ParticleSampling):
+            return self._mixture_particles(mix), steps
         return mix, steps
+
+    def _mixture_particles(self, mix: Gaussian) -> Particles:
+        """`N x D` particles of the equal-weight mixture ``mix`` (mean `C x D`): particle
+        ``i`` from component ``i mod C``, the same for one iteration's search."""
+        assert isinstance(self.propagator, ParticleSampling)
+        N, C = self.propagator.num_particles, mix.mean.shape[0]
+        g = torch.Generator().manual_seed(self.config.seed * 1_000_003 + self.iteration)
+        draws = mix.sample(N, generator=g)  # `N x C x D` (a PSD square root: p(x_0) with
+        # a derived entry, the compass gait's hip speed, is singular)
+        return Particles(draws[torch.arange(N), torch.arange(N) % C])
 
     def objective(self) -> Tensor:
         """``J(theta) / (T+1)``: the predicted expected cost per time step (a scalar),
@@ -1290,14 +1321,15 @@ class PILCO:
         search_from = self.best_trial["iteration"] if search_steps else None  # type: ignore[index]
         opt = self.optimize_policy()
         # 3. prediction under the policy that will be applied (before the trial)
-        pred = self._prediction_arrays()
+        trial_steps = self.horizon + self.config.trial_extra_steps
+        pred = self._prediction_arrays(trial_steps)
         # 4. the trial(s), each from its own reset
-        trials = [self.rollout(self.horizon) for _ in range(self.config.trials_per_iteration)]
+        trials = [self.rollout(trial_steps) for _ in range(self.config.trials_per_iteration)]
         first = len(self.episodes)
         self.episodes.extend(trials)
         ep, incurred = trials[0], trials[0].costs
         per_trial = [float(e.costs.mean()) for e in trials]
-        scores = [trial_score(e, self.horizon, self.config.termination_cost) for e in trials]
+        scores = [trial_score(e, trial_steps, self.config.termination_cost) for e in trials]
         score = float(np.mean(scores))
         if self.best_trial is None or score < self.best_trial["score"]:
             self.best_trial = {
@@ -1309,6 +1341,7 @@ class PILCO:
         record = {
             "iteration": k,
             "horizon": self.horizon,
+            "trial_steps": trial_steps,
             "data_seconds": data_before,
             "data_seconds_after": self.data_seconds,
             "num_data": n_data,
@@ -1348,7 +1381,7 @@ class PILCO:
         self.records.append(record)
         self.iteration = k
         # 5. a curriculum: trials that lasted the whole horizon earn a longer one
-        if self.config.horizon_increment and all(e.num_steps == self.horizon for e in trials):
+        if self.config.horizon_increment and all(e.num_steps >= self.horizon for e in trials):
             self.horizon = min(self.horizon + self.config.horizon_increment, self.max_horizon)
         logger.info(
             "iteration %d: %.1f s of data, predicted cost %.4f, incurred %.4f%s (%.1f s)",
@@ -1361,11 +1394,11 @@ class PILCO:
         )
         return record
 
-    def _prediction_arrays(self) -> dict[str, Any]:
-        D, T = self.state_dim, self.horizon
+    def _prediction_arrays(self, steps: int) -> dict[str, Any]:
+        D, T = self.state_dim, steps
         try:
             with torch.no_grad():
-                states, cm, cv = self.predict()
+                states, cm, cv = self.predict(steps=steps)
             states = [mixture_moments(s) for s in states]
             return {
                 "state_mean": torch.stack([s.mean for s in states]).tolist(),

@@ -198,6 +198,10 @@ class CompassGaitConfig:
         horizon_increment_seconds: added to the horizon after every trial that lasts
             the whole current horizon without a fall (s; 0: a fixed horizon). See
             ``PILCOConfig.horizon_increment``.
+        trial_extra_seconds: how much longer than the horizon every trial runs, unless
+            the walker falls first (s; 0: a trial is the horizon). The model then sees
+            what follows the horizon, where a gait optimised over it may fall. See
+            ``PILCOConfig.trial_extra_steps``.
         initial_random_rollouts: random-torque episodes before the first iteration.
         initial_random_seconds: their length (s; shorter if the walker falls).
         initial_mean: ``mu_0`` in the env's coordinates (left leg in stance, where both
@@ -267,9 +271,9 @@ class CompassGaitConfig:
             :func:`trajectory_cost`; :class:`~torchpilco.PILCOConfig`).
         start_states: states of the best trial so far (a fall costing 1 for every step
             left, as for ``warm_start``) that join ``p(x_0)`` in the search's objective,
-            each as ``N(x_t, start_state_var I)`` (``PILCOConfig.start_states``;
-            moment matching and linearisation only). A policy must then walk on from
-            the states of its best walk, not only from the start.
+            each as ``N(x_t, start_state_var I)`` (``PILCOConfig.start_states``; with
+            particles, the particles are drawn from that mixture). A policy must then
+            walk on from the states of its best walk, not only from the start.
         start_state_var: see ``start_states``.
         objective_models: the GPs the search's objective averages over, the current one
             and the fits of the iterations before it (``PILCOConfig.objective_models``;
@@ -345,6 +349,7 @@ class CompassGaitConfig:
     horizon_seconds: float = 2.0
     initial_horizon_seconds: float = 0.0
     horizon_increment_seconds: float = 0.0
+    trial_extra_seconds: float = 0.0
     initial_random_rollouts: int = 2
     initial_random_seconds: float = 1.0
     initial_mean: tuple[float, ...] = INITIAL_MEAN
@@ -466,7 +471,12 @@ class CompassGaitConfig:
         ):
             if not getattr(self, name) >= 1:
                 raise ValueError(f"{name} must be at least 1, got {getattr(self, name)!r}")
-        for name in ("initial_horizon_seconds", "horizon_increment_seconds", "search_initial_var"):
+        for name in (
+            "initial_horizon_seconds",
+            "horizon_increment_seconds",
+            "trial_extra_seconds",
+            "search_initial_var",
+        ):
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
                 raise ValueError(f"{name} must be a non-negative number, got {value!r}")
@@ -501,10 +511,6 @@ class CompassGaitConfig:
             raise ValueError(
                 "strike_input needs propagator 'particles' or 'linearization' (the strike "
                 "is a step function of the state, which moment matching cannot propagate)"
-            )
-        if self.start_states and self.propagator == "particles":
-            raise ValueError(
-                "start_states > 0 needs propagator 'moment_matching' or 'linearization'"
             )
         if self.workers < 1:
             raise ValueError(f"workers must be at least 1, got {self.workers}")
@@ -1107,6 +1113,7 @@ def make_learner(config: CompassGaitConfig):
             else None
         ),
         horizon_increment=cfg.steps(cfg.horizon_increment_seconds),
+        trial_extra_steps=cfg.steps(cfg.trial_extra_seconds),
         policy_iterations=cfg.policy_iterations,
         policy_max_evals=cfg.policy_max_evals,
         warm_start=cfg.warm_start,
