@@ -261,6 +261,7 @@ def test_parse_seeds_and_bad_config():
         ("initial_horizon_seconds", -1.0),
         ("horizon_increment_seconds", 0.04),
         ("trial_extra_seconds", -1.0),
+        ("start_states_from", "worst_trial"),
         ("search_initial_var", -1e-3),
     ):
         with pytest.raises(ValueError, match=field):
@@ -306,6 +307,10 @@ def test_growing_horizon_and_exploration_settings_reach_the_learner():
     assert fixed.config.trial_extra_steps == 0
     longer = cg.make_learner(CompassGaitConfig(trial_extra_seconds=1.5))
     assert longer.config.trial_extra_steps == 15
+    latest = CompassGaitConfig(
+        propagator="particles", start_states=2, start_states_from="longest_trial"
+    )
+    assert cg.make_learner(latest).config.start_states_from == "longest_trial"
     assert fixed.config.exploration == 0.0
     assert cg.make_learner(CompassGaitConfig(exploration=-0.2)).config.exploration == -0.2
 

@@ -639,6 +639,32 @@ def test_start_states_with_particles_draw_the_start_from_the_mixture(tmp_path):
     assert not torch.equal(learner.search_state()[0].samples, start.samples)
 
 
+def test_start_states_from_the_longest_trial():
+    """``start_states_from="longest_trial"``: the states of the trial that lasted most
+    (the latest of those), not the best-scoring one; the record names its episode."""
+    learner = make_learner(start_states=2, start_states_from="longest_trial", **_QUICK)
+    learner.learn(2)
+    # the first trial made short and the best: the longest (and latest) is the second
+    first = learner.episodes[1]
+    learner.episodes[1] = Episode(
+        first.states[:4], first.actions[:3], first.costs[:4], random=False, seed=0
+    )
+    learner.best_trial["episode"] = 1
+    start, steps = learner.search_state()
+    ep = learner.episodes[2]
+    assert steps == [3, 5]  # round(k 8 / 3)
+    torch.testing.assert_close(start.mean[1:], ep.states[steps])
+    rec = learner.records[-1]
+    assert rec["search_start_iteration"] is None and rec["search_start_episode"] == 1
+    # the best trial's, by default
+    best = make_learner(start_states=2, **_QUICK)
+    best.learn(2)
+    rec = best.records[-1]
+    assert rec["search_start_iteration"] == 1 and rec["search_start_episode"] == 1
+    with pytest.raises(ValueError, match="start_states_from"):
+        make_learner(start_states_from="worst_trial")
+
+
 def test_objective_models_average_the_objective_over_the_last_fits(tmp_path):
     """``objective_models = M``: the objective is the mean of the objective under the
     current GP and the ``M - 1`` fits before it, each with its own data; the recorded

@@ -184,6 +184,13 @@ class PILCOConfig:
             divides ``N``), the same draws for every evaluation of one search (seeded
             by the loop's seed and the iteration).
         start_state_var: see ``start_states``.
+        start_states_from: the trial whose states ``start_states`` takes:
+            ``"best_trial"`` (the lowest :func:`trial_score` so far) or
+            ``"longest_trial"`` (the one that lasted the most steps, the latest of
+            those). Per-step scores favour a short early trial over a longer one whose
+            later, harder steps cost more (a gait that slows down), so with a horizon
+            that grows the best trial's states stay early ones; the longest trial's
+            are where the policy is failing now.
         objective_models: ``M``, the GPs the policy search's objective averages over:
             the one fitted to all data and the fits of the ``M - 1`` iterations before
             (each with its own data and hyper-parameters; 1: the current GP alone,
@@ -261,6 +268,7 @@ class PILCOConfig:
     termination_cost: float | None = None
     start_states: int = 0
     start_state_var: float = 1e-3
+    start_states_from: str = "best_trial"
     objective_models: int = 1
     trials_per_iteration: int = 1
     restarts: int = 0
@@ -321,6 +329,11 @@ class PILCOConfig:
             raise ValueError(f"restarts must be non-negative, got {self.restarts}")
         if self.start_states < 0:
             raise ValueError(f"start_states must be non-negative, got {self.start_states}")
+        if self.start_states_from not in ("best_trial", "longest_trial"):
+            raise ValueError(
+                "start_states_from must be 'best_trial' or 'longest_trial', got "
+                f"{self.start_states_from!r}"
+            )
         if not (self.start_state_var > 0 and math.isfinite(self.start_state_var)):
             raise ValueError(f"start_state_var must be positive, got {self.start_state_var}")
         if self.objective_models < 1:
@@ -863,8 +876,9 @@ class PILCO:
         K = self.config.start_states
         if not K or self.best_trial is None:
             return self.search_initial_state, []
-        # 1. the best trial (checkpoints from before the option: the last trial)
-        ep = self.episodes[int(self.best_trial.get("episode", -1))]
+        # 1. the best trial (checkpoints from before the option: the last trial), or
+        # the longest
+        ep = self.episodes[self._start_states_episode()]
         T_ep = ep.num_steps
         steps = sorted({round(k * T_ep / (K + 1)) for k in range(1, K + 1)} - {0})
         if not steps:
@@ -883,6 +897,13 @@ class PILCO:
         if isinstance(self.propagator, ParticleSampling):
             return self._mixture_particles(mix), steps
         return mix, steps
+
+    def _start_states_episode(self) -> int:
+        """The index in :attr:`episodes` of the trial ``start_states`` takes."""
+        if self.config.start_states_from == "longest_trial":
+            trials = [i for i, e in enumerate(self.episodes) if not e.random]
+            return max(trials, key=lambda i: (self.episodes[i].num_steps, i))
+        return int(self.best_trial.get("episode", -1))  # type: ignore[union-attr]
 
     def _mixture_particles(self, mix: Gaussian) -> Particles:
         """`N x D` particles of the equal-weight mixture ``mix`` (mean `C x D`): particle
@@ -1318,7 +1339,12 @@ class PILCO:
         if self.config.warm_start == "best_trial" and self.best_trial is not None:
             start = self.load_best_trial_policy()
         search_steps = self.search_state()[1]
-        search_from = self.best_trial["iteration"] if search_steps else None  # type: ignore[index]
+        search_episode = self._start_states_episode() if search_steps else None
+        search_from = (
+            self.best_trial["iteration"]  # type: ignore[index]
+            if search_steps and self.config.start_states_from == "best_trial"
+            else None
+        )
         opt = self.optimize_policy()
         # 3. prediction under the policy that will be applied (before the trial)
         trial_steps = self.horizon + self.config.trial_extra_steps
@@ -1356,9 +1382,11 @@ class PILCO:
             "rejected": opt["rejected"],
             "stalled": opt["stalled"],
             "warm_start_iteration": start,
-            # the best trial's steps whose states joined p(x_0) in the objective
+            # the steps of the trial (start_states_from) whose states joined p(x_0) in
+            # the objective, that trial's episode, and its iteration (best_trial)
             "search_start_steps": search_steps,
             "search_start_iteration": search_from,
+            "search_start_episode": search_episode,
             # the GPs the search's objective averaged over (config.objective_models)
             "objective_models": 1 + len(self.past_models),
             "trial_score": score,

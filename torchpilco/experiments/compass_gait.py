@@ -275,6 +275,8 @@ class CompassGaitConfig:
             particles, the particles are drawn from that mixture). A policy must then
             walk on from the states of its best walk, not only from the start.
         start_state_var: see ``start_states``.
+        start_states_from: ``"best_trial"`` or ``"longest_trial"``, the trial whose
+            states ``start_states`` takes (``PILCOConfig.start_states_from``).
         objective_models: the GPs the search's objective averages over, the current one
             and the fits of the iterations before it (``PILCOConfig.objective_models``;
             1: the current GP alone).
@@ -378,6 +380,7 @@ class CompassGaitConfig:
     warm_start: str = "last"
     start_states: int = 0
     start_state_var: float = 1e-3
+    start_states_from: str = "best_trial"
     objective_models: int = 1
     trials_per_iteration: int = 1
     restarts: int = 0
@@ -507,6 +510,11 @@ class CompassGaitConfig:
             )
         if self.start_states < 0:
             raise ValueError(f"start_states must be non-negative, got {self.start_states}")
+        if self.start_states_from not in ("best_trial", "longest_trial"):
+            raise ValueError(
+                "start_states_from must be 'best_trial' or 'longest_trial', got "
+                f"{self.start_states_from!r}"
+            )
         if self.strike_input and self.propagator == "moment_matching":
             raise ValueError(
                 "strike_input needs propagator 'particles' or 'linearization' (the strike "
@@ -1119,6 +1127,7 @@ def make_learner(config: CompassGaitConfig):
         warm_start=cfg.warm_start,
         start_states=cfg.start_states,
         start_state_var=cfg.start_state_var,
+        start_states_from=cfg.start_states_from,
         objective_models=cfg.objective_models,
         trials_per_iteration=cfg.trials_per_iteration,
         termination_cost=1.0,  # a fall: lying on the ground (trajectory_cost)
