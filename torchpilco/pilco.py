@@ -169,7 +169,8 @@ class PILCOConfig:
             trials (``warm_start="best_trial"``); None: its final state's cost, as if
             that state were absorbing. A task whose termination is a failure sets the
             cost's maximum (1 for a saturating cost).
-        start_states: states of the best trial so far (:func:`trial_score`) that join
+        start_states: states of the best trial so far (:func:`trial_score`; or the
+            longest, ``start_states_from``) that join
             ``p(x_0)`` in the policy search's objective: the objective's start is the
             equal-weight mixture of ``p(x_0)`` and Gaussians at ``start_states`` states
             of that trial, evenly spaced in time, each with covariance

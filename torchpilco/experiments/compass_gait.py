@@ -270,7 +270,7 @@ class CompassGaitConfig:
             costing 1 for every step left of the horizon, as in
             :func:`trajectory_cost`; :class:`~torchpilco.PILCOConfig`).
         start_states: states of the best trial so far (a fall costing 1 for every step
-            left, as for ``warm_start``) that join ``p(x_0)`` in the search's objective,
+            left, as for ``warm_start``; or the longest, ``start_states_from``) that join ``p(x_0)`` in the search's objective,
             each as ``N(x_t, start_state_var I)`` (``PILCOConfig.start_states``; with
             particles, the particles are drawn from that mixture). A policy must then
             walk on from the states of its best walk, not only from the start.
