@@ -26,7 +26,13 @@ this script measures, for its policy (``--policy last``) or its best trial's
    walker beside the path of each GP's mean (``x_{t+1} = x_t + E[Delta]`` under the
    policy, without the spread particles add): does the model's mean walk where the
    walker walks, and where do they part?
-5. ``--png``: the per-step curves as a figure; ``--json``: all numbers.
+5. ``--search``: before all of that, a policy search of the script's own on the GP
+   refitted to all the checkpoint's data (the run's optimiser and settings, with
+   ``--set``'s, e.g. ``cmaes_generations=600`` and ``--horizon``), from the checkpoint's
+   policy or (``--search-from random``) a fresh one; 1.-4. then measure the policy it
+   found. With the model held fixed, does a longer search or a longer horizon find a
+   policy that walks?
+6. ``--png``: the per-step curves as a figure; ``--json``: all numbers.
 
 Usage::
 
@@ -263,6 +269,10 @@ def main(argv=None) -> dict[str, Any]:
         action="store_true",
         help="the GPs' mean path from the first start beside the walker's, every 0.5 s",
     )
+    ap.add_argument(
+        "--search", action="store_true", help="search a policy on the refitted GP first"
+    )
+    ap.add_argument("--search-from", default="checkpoint", choices=("checkpoint", "random"))
     ap.add_argument("--png", default="", help="write the cost curves here")
     ap.add_argument("--json", default="", help="write the numbers here")
     args = ap.parse_args(argv)
@@ -285,6 +295,15 @@ def main(argv=None) -> dict[str, Any]:
             f"the horizon ({learner.horizon * cfg.dt:g} s) is longer than the test's walks "
             f"(test_seconds = {cfg.test_seconds:g})"
         )
+    searched: dict[str, Any] = {}
+    if args.search:
+        # 0. the script's own search, on the GP the next search of the run would use
+        learner.fit_model()
+        if args.search_from == "random":
+            learner.policy.load_state_dict(cg.make_learner(config).policy.state_dict())
+        opt = learner.optimize_policy()
+        searched = {k: opt[k] for k in ("objective_before", "objective_after", "evaluations")}
+        searched["from"] = args.search_from
     # 1. the success test, on many starts and on the run's own ten
     true = true_costs(learner, config, args.starts, args.seed_base)
     k, n = int(sum(true["success"])), args.starts
@@ -293,7 +312,9 @@ def main(argv=None) -> dict[str, Any]:
     # 2. the models' view of the same policy
     curves = {"true walker": true["cost"]}
     models = {"checkpoint's GP": learner.model}
-    if args.refit:
+    if args.search:
+        models = {"refitted GP": learner.model}  # the search's own model
+    elif args.refit:
         learner.model = copy.deepcopy(learner.model)
         models["refitted GP"] = learner.fit_model()
     for name, model in models.items():
@@ -337,6 +358,7 @@ def main(argv=None) -> dict[str, Any]:
         "starts_x0": true["start"],
         "start_predictions": by_start,
         "mean_paths": paths,
+        "search": searched,
     }
     print(
         f"{ck} (iteration {row['iteration']}, {args.policy} policy, "
@@ -345,6 +367,12 @@ def main(argv=None) -> dict[str, Any]:
         f"{row['falls']} falls, {row['mean_steps']:.1f} steps, {row['mean_distance']:.2f} m; "
         f"the run's 10-start test: {row['test_successes']}/10"
     )
+    if searched:
+        print(
+            f"  the search on the refitted GP, from the {searched['from']} policy: objective "
+            f"{searched['objective_before']:.4f} -> {searched['objective_after']:.4f} "
+            f"({searched['evaluations']} evaluations)"
+        )
     print(f"  expected cost per step over {T * cfg.dt:g} s from p(x_0):")
     for name, v in row["cost_per_step"].items():
         print(f"    {name:34s} {v:.3f}")
