@@ -29,9 +29,9 @@ this script measures, for its policy (``--policy last``) or its best trial's
 5. ``--search``: before all of that, a policy search of the script's own on the GP
    refitted to all the checkpoint's data (the run's optimiser and settings, with
    ``--set``'s, e.g. ``cmaes_generations=600`` and ``--horizon``), from the checkpoint's
-   policy or (``--search-from random``) a fresh one; 1.-4. then measure the policy it
-   found. With the model held fixed, does a longer search or a longer horizon find a
-   policy that walks?
+   policy, a fresh one (``--search-from random``) or one saved before (``--search-from
+   PATH``, from ``--save-policy``); 1.-4. then measure the policy it found. With the
+   model held fixed, does a longer search or a longer horizon find a policy that walks?
 6. ``--png``: the per-step curves as a figure; ``--json``: all numbers.
 
 Usage::
@@ -272,7 +272,12 @@ def main(argv=None) -> dict[str, Any]:
     ap.add_argument(
         "--search", action="store_true", help="search a policy on the refitted GP first"
     )
-    ap.add_argument("--search-from", default="checkpoint", choices=("checkpoint", "random"))
+    ap.add_argument(
+        "--search-from",
+        default="checkpoint",
+        help="'checkpoint', 'random' or a policy file written by --save-policy",
+    )
+    ap.add_argument("--save-policy", default="", help="write the measured policy here")
     ap.add_argument("--png", default="", help="write the cost curves here")
     ap.add_argument("--json", default="", help="write the numbers here")
     args = ap.parse_args(argv)
@@ -301,6 +306,8 @@ def main(argv=None) -> dict[str, Any]:
         learner.fit_model()
         if args.search_from == "random":
             learner.policy.load_state_dict(cg.make_learner(config).policy.state_dict())
+        elif args.search_from != "checkpoint":
+            learner.policy.load_state_dict(torch.load(args.search_from, weights_only=True))
         opt = learner.optimize_policy()
         searched = {k: opt[k] for k in ("objective_before", "objective_after", "evaluations")}
         searched["from"] = args.search_from
@@ -396,6 +403,8 @@ def main(argv=None) -> dict[str, Any]:
             for t in range(0, len(path), every):
                 cells = " ".join(f"{v:6.2f}" for v in path[t])
                 print(f"      {t * cfg.dt:5.1f} s  {cells}")
+    if args.save_policy:
+        torch.save(learner.policy.state_dict(), args.save_policy)
     if args.png:
         plot(curves, cfg.dt, args.png, f"iteration {row['iteration']}: {k}/{n} starts walk")
     if args.json:

@@ -275,16 +275,23 @@ def test_checkpoint_diagnosis_of_a_smoke_run(tmp_path):
                       "0.1", "--policy", "best"])  # fmt: skip
     assert all(len(c) == 2 for c in row["curves"].values())
     # a search of the script's own on the refitted GP, from a fresh policy: what it
-    # measures is the policy found
+    # measures is the policy found, which it saves
     quick = ["--set", "policy_iterations=2", "policy_max_evals=3"]
-    row = check.main(["--run", str(out), "--starts", "1", "--particles", "10", "--horizon",
-                      "0.3", "--search", "--search-from", "random", *quick])  # fmt: skip
+    saved = tmp_path / "policy.pt"
+    few = ["--run", str(out), "--starts", "1", "--particles", "10", "--horizon", "0.3"]
+    row = check.main([*few, "--search", "--search-from", "random", "--save-policy", str(saved),
+                      *quick])  # fmt: skip
     assert row["search"]["from"] == "random" and row["search"]["evaluations"] >= 1
     assert row["search"]["objective_after"] <= row["search"]["objective_before"]
     assert set(row["curves"]) == {
         "true walker", "refitted GP: moment_matching", "refitted GP: particles"
     }  # fmt: skip
-    assert check.main(["--run", str(out), "--starts", "1", "--particles", "10"])["search"] == {}
+    # from the saved policy: the same GP, so its objective is where the first search ended
+    again = check.main([*few, "--search", "--search-from", str(saved), *quick])
+    assert again["search"]["objective_before"] == pytest.approx(
+        row["search"]["objective_after"], rel=1e-10
+    )
+    assert check.main(few)["search"] == {}
     with pytest.raises(SystemExit, match="longer than the test's walks"):
         check.main(
             ["--run", str(out), "--horizon", "5", "--set", "smoke=false", "test_seconds=0.5"]
