@@ -98,12 +98,22 @@ def load_learner(config: cg.CompassGaitConfig, checkpoint: str, policy: str = "l
         config: the run's settings (``horizon_seconds`` may differ from the run's).
         checkpoint: a ``checkpoint.pt``.
         policy: ``"last"`` (the checkpoint's policy) or ``"best"`` (its best trial's).
+
+    Where ``config``'s GP would see other inputs than the checkpoint's (another
+    ``strike_input``, say), the checkpoint is branched (:meth:`~torchpilco.PILCO.branch`)
+    and its "GP" is one fitted afresh to its data.
     """
     learner = cg.make_learner(config)
     state = torch.load(checkpoint, weights_only=True)
     # a diagnosis may look further than the run did
     state["max_horizon"] = learner.max_horizon
-    learner.load_state_dict(state)
+    if state.get("model") is not None and not learner._same_gp_inputs(state):
+        # ``--set`` changed the GP's inputs (e.g. strike_input=true on a run without
+        # it): the checkpoint's data and policy, a GP fitted to them afresh
+        learner.branch(checkpoint)
+        learner.fit_model()
+    else:
+        learner.load_state_dict(state)
     learner.horizon = learner.max_horizon
     if policy not in ("last", "best"):
         raise ValueError(f"policy must be 'last' or 'best', got {policy!r}")

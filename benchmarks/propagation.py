@@ -32,6 +32,7 @@ Usage::
     python benchmarks/propagation.py            # the full table (about 10 minutes on 2 cores)
     python benchmarks/propagation.py --quick    # the smallest configuration only
     python benchmarks/propagation.py --recompute  # the layer recomputing Q (cache_bytes=0)
+    python benchmarks/propagation.py --floor    # the GP layer's irreducible work, beside it
 """
 
 from __future__ import annotations
@@ -212,6 +213,7 @@ def worker(
 
 
 OBJECTIVE_CONFIGS = [(4, 200), (8, 450)]
+OBJECTIVE_TARGETS = [0.040, 0.7]  # seconds, forward + gradient (the issue's targets)
 
 
 def objective_worker(
@@ -282,6 +284,90 @@ def objective_worker(
     return out
 
 
+def floor_worker(D: int, n: int, repeats: int) -> dict:
+    """Time the GP layer's work that no exact float64 rollout can skip, over 40 steps.
+
+    For each of the ``P = E(E+1)/2`` target pairs of the objective's GP (``E = D``
+    targets, ``D~ = D + 1`` inputs) a step needs ``Q_ab`` (math.md Sec. 3): its
+    `n x n` exponent (a rank-``D~`` product plus the row and column terms), its
+    ``n^2`` exponentials, and the products with ``Q`` that the mean, the covariance
+    and the gradient need (one `n x (D~ + 2)` product per pair). Nothing else of the
+    objective is timed (no policy, cost, features or autograd), so the objective can
+    at best approach this.
+    """
+    torch.set_default_dtype(torch.float64)
+    E, Dt = D, D + 1
+    P = E * (E + 1) // 2
+    g = torch.Generator().manual_seed(0)
+    # the exponent u_i^T V v_j + r_i + c_j as one product: [u, r, 1] @ [v; 1; c]
+    U = 0.1 * torch.randn(P, n, Dt + 2, generator=g)
+    V = 0.1 * torch.randn(P, Dt + 2, n, generator=g)
+    U[:, :, -1], V[:, -2, :] = 1.0, 1.0
+    B = torch.randn(P, n, Dt + 2, generator=g)
+    Z = torch.empty(P, n, n)
+
+    def exponent():
+        torch.bmm(U, V, out=Z)
+
+    def exps():
+        torch.exp(Z, out=Z)
+
+    def products():
+        torch.bmm(Z, B)
+
+    def chain(*parts):
+        times = []
+        for _ in range(repeats):
+            exponent()  # Z back to the exponent's values (exp works in place)
+            t0 = time.perf_counter()
+            for _ in range(CHAIN):
+                for part in parts:
+                    part()
+            times.append(time.perf_counter() - t0)
+        return sorted(times)[len(times) // 2]
+
+    chain(exponent, exps, products)  # warm-up
+    return {
+        "exponent": chain(exponent),
+        "exp": chain(exps, exponent),  # exp of the exponent's values, not of exps
+        "products": chain(products),
+        "total": chain(exponent, exps, products),
+        "exps_per_step": P * n * n,
+    }
+
+
+def print_floor_table(repeats: int) -> list[dict]:
+    """The floor of :func:`floor_worker` beside the objective's forward + gradient."""
+    print()
+    print(f"The GP layer's irreducible work over {CHAIN} steps (Q's exponent, exponentials and")
+    print("products, nothing else) beside the full objective, measured in the same run,")
+    print(f"{torch.get_num_threads()} threads.")
+    print()
+    hdr = (
+        f"{'(D, n)':>10} {'exps/step':>10} {'exponent':>12} {'exp':>12} {'products':>12} "
+        f"{'floor':>12} {'objective':>12} {'target':>12} {'obj/floor':>9} {'target/floor':>12}"
+    )
+    print(hdr)
+    print("-" * len(hdr))
+    rows = []
+    for (D, n), target in zip(OBJECTIVE_CONFIGS, OBJECTIVE_TARGETS, strict=True):
+        cmd = [sys.executable, __file__, "--floor-worker", str(D), str(n)]
+        f = _run_worker(cmd + ["--repeats", str(repeats)])
+        o = _spawn_objective(D, n, repeats, "moment_matching")
+        rows.append({"D": D, "n": n, "floor": f, "objective": o, "target": target})
+        if "error" in f or "error" in o:
+            print(f"{(D, n)!s:>10} failed: {f.get('error') or o.get('error')}")
+            continue
+        # "exp" is timed together with the exponent that refills Z: take that out
+        t_exp = f["exp"] - f["exponent"]
+        print(
+            f"{(D, n)!s:>10} {f['exps_per_step']:>10} {_fmt_t(f['exponent'])} {_fmt_t(t_exp)} "
+            f"{_fmt_t(f['products'])} {_fmt_t(f['total'])} {_fmt_t(o['fwd_bwd'])} "
+            f"{_fmt_t(target)} {o['fwd_bwd'] / f['total']:9.1f} {target / f['total']:12.2f}"
+        )
+    return rows
+
+
 def _spawn_objective(D, n, repeats, propagator) -> dict:
     cmd = [sys.executable, __file__, "--objective-worker", str(D), str(n), propagator]
     cmd += ["--repeats", str(repeats)]
@@ -334,6 +420,12 @@ def main(argv=None) -> None:
     p.add_argument("--worker", nargs=6, metavar=("IMPL", "N", "DIN", "E", "MODE", "STEPS"))
     p.add_argument("--objective-worker", nargs=3, metavar=("D", "N", "PROPAGATOR"))
     p.add_argument("--objective", action="store_true", help="only the full-objective table")
+    p.add_argument("--floor-worker", nargs=2, metavar=("D", "N"), help=argparse.SUPPRESS)
+    p.add_argument(
+        "--floor",
+        action="store_true",
+        help="only the GP layer's irreducible work beside the objective's forward + gradient",
+    )
     p.add_argument(
         "--propagators", default="moment_matching", help="comma-separated, for the objective table"
     )
@@ -354,6 +446,17 @@ def main(argv=None) -> None:
     if args.objective_worker:
         D, n, prop = args.objective_worker
         print(json.dumps(objective_worker(int(D), int(n), args.repeats, prop, args.memory_only)))
+        return
+    if args.floor_worker:
+        D, n = args.floor_worker
+        # (no memory figure: its arrays are fixed, `P x n x n` for Q)
+        print(json.dumps({} if args.memory_only else floor_worker(int(D), int(n), args.repeats)))
+        return
+    if args.floor:
+        rows = print_floor_table(args.repeats)
+        if args.json:
+            with open(args.json, "w") as f:
+                json.dump({"floor": rows}, f, indent=2)
         return
     if args.objective:
         print_objective_table(args.repeats, args.propagators.split(","))

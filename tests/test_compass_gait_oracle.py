@@ -365,6 +365,10 @@ def test_strike_script_labels_the_recorded_strikes_and_branches(tmp_path):
     assert res.learner.model.train_inputs.shape[1] == 6  # [x; e; u]
     row = check.main(["--run", str(tmp_path / "b"), "--starts", "2", "--particles", "20"])
     assert set(row["curves"]) == {"true walker", "checkpoint's GP: particles"}
+    # the run without the input measured as one with it: its data, a GP fitted afresh
+    row = check.main(["--run", str(out), "--starts", "2", "--particles", "20", "--set",
+                      "strike_input=true", "propagator=particles", "num_particles=20"])  # fmt: skip
+    assert set(row["curves"]) == {"true walker", "checkpoint's GP: particles"}
 
 
 def test_standing_script_finds_the_stands_and_holds_them():
