@@ -169,16 +169,16 @@ def _q(f: dict[str, Tensor]) -> Tensor:
 
 
 def _mv(Q: Tensor, v: Tensor) -> Tensor:
-    """``Q @ v`` for `... x n x n` ``Q`` and `... x n x k` ``v``, as ``(v^T Q^T)^T``.
+    """``Q @ v`` for `... x n x n` ``Q`` and `... x n x k` ``v``, as one 3-D ``bmm``.
 
-    The same product; with a thin ``v``, BLAS runs this row form several times faster
-    than the column form (0.10 against 0.61 ms for `10 x 200 x 200` by `200 x 1`).
+    (The row form ``(v^T Q^T)^T``, once faster here, is now up to 4.8 times slower:
+    0.63 against 0.13 ms for `10 x 200 x 200` by `200 x 6`, torch 2.13's MKL, 1 thread.)
     """
     *batch, n, _ = Q.shape
     k = v.shape[-1]
     Qf = Q.reshape(-1, n, n)
     vf = v.expand(*batch, n, k).reshape(-1, n, k)
-    return torch.bmm(vf.mT, Qf.mT).mT.reshape(*batch, n, k)
+    return torch.bmm(Qf, vf).reshape(*batch, n, k)
 
 
 def _frob(Q: Tensor, M: Tensor) -> Tensor:
