@@ -267,3 +267,53 @@ def test_quad_form_gradcheck_and_posterior_gradient():
     plain = (c.signal_var[:, None] - ((kp @ c.iK) * kp).sum(-1)).clamp_min(0)
     (gp,) = torch.autograd.grad(plain.sum(), Xs)
     torch.testing.assert_close(gv, gp, rtol=1e-9, atol=1e-12)
+
+
+def test_no_subnormal_numbers_in_the_kernel_or_the_inverse():
+    """Values below 1e-150 of the test kernel and of ``(K + sigma^2 I)^-1`` are 0, not
+    subnormal (they slow every product they enter); the posterior far from the data and
+    near it is the unflushed one's."""
+    X = torch.linspace(-60.0, 60.0, 81)[:, None]  # neighbours 1.5 apart, ends 120 apart
+    Y = torch.sin(X)
+    model = tp.GPDynamicsModel(X, Y)
+    with torch.no_grad():
+        model.gp.covar_module.base_kernel.lengthscale = torch.full((1, 1, 1), 0.5)
+        model.gp.likelihood.noise = torch.full((1, 1), 1e-4)
+    c = model.cache
+    Xs = torch.linspace(-90.0, 90.0, 601)[:, None]
+    k = model._gp_kernel(Xs, c)
+
+    def tiny(t):
+        return bool(((t != 0) & (t.abs() < 1e-150)).any())
+
+    assert not tiny(c.iK) and not tiny(k / c.signal_var)
+    assert (c.iK == 0).any() and (k == 0).any()  # there was something to flush
+    # the plain formulas, without the flush
+    d2 = (Xs - X.mT).square() / 0.5**2
+    k_ref = c.signal_var * torch.exp(-0.5 * d2)
+    Kn = c.signal_var * torch.exp(-0.5 * (X - X.mT).square() / 0.5**2) + 1e-4 * torch.eye(81)
+    iK_ref = torch.linalg.inv(Kn)
+    mean, var = model.posterior(Xs)
+    torch.testing.assert_close(
+        mean[:, 0], k_ref @ torch.linalg.solve(Kn, Y[:, 0]), rtol=1e-9, atol=1e-12
+    )
+    torch.testing.assert_close(
+        var[:, 0], c.signal_var - ((k_ref @ iK_ref) * k_ref).sum(-1), rtol=1e-9, atol=1e-12
+    )
+
+
+def test_subnormal_benchmark_runs_and_agrees():
+    """benchmarks/subnormal.py on its stored GP: the flush leaves the posterior as it was
+    and no subnormal number in ``k iK`` (the times are printed, not asserted)."""
+    import importlib.util
+    import os
+
+    path = os.path.join(os.path.dirname(__file__), "..", "benchmarks", "subnormal.py")
+    spec = importlib.util.spec_from_file_location("subnormal_benchmark", path)
+    assert spec is not None and spec.loader is not None
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    r = mod.measure(repeats=1)
+    assert r["tiny_iK"] > 0.01 and r["subnormal_kiK"] > 0  # the case it is about
+    assert r["subnormal_kiK_flushed"] == 0
+    assert r["max_diff_mean"] < 1e-14 and r["max_diff_var"] < 1e-14

@@ -25,6 +25,12 @@ from torch import Tensor, nn
 
 __all__ = ["GPDynamicsModel", "BatchExactGP", "FitConfig", "ModelCache"]
 
+# Values below 1e-150 in the test kernel and in (K + sigma^2 I)^-1 are set to 0: they
+# change no float64 result, and the subnormal numbers (< 2.2e-308) their products make
+# slow every matrix product they enter several fold. exp(-d2 / 2) < 1e-150 for d2 > 690.
+_FLUSH_VALUE = 1e-150
+_FLUSH_SQ_DIST = 690.0
+
 
 class BatchExactGP(gpytorch.models.ExactGP):
     """``E`` independent exact GPs sharing inputs, as one GPyTorch model.
@@ -413,8 +419,12 @@ class GPDynamicsModel(nn.Module):
             )
         beta = torch.cholesky_solve(Y.mT.unsqueeze(-1), L).squeeze(-1)
         iK = torch.cholesky_inverse(L)
+        iK = 0.5 * (iK + iK.mT)
+        # entries below 1e-150 (pairs of far-apart data) made 0, as the test kernel's in
+        # _gp_kernel: their products with small kernel values are subnormal numbers
+        iK = iK.masked_fill(iK.abs() < _FLUSH_VALUE, 0.0)
         # contiguous: the pair terms read it as `E x n^2` rows
-        return ModelCache(X, beta, (0.5 * (iK + iK.mT)).contiguous(), iL, alpha2, sigma2)
+        return ModelCache(X, beta, iK.contiguous(), iL, alpha2, sigma2)
 
     def posterior(self, inputs: Tensor) -> tuple[Tensor, Tensor]:
         """Latent predictive mean and variance at deterministic inputs.
@@ -450,9 +460,10 @@ class GPDynamicsModel(nn.Module):
     def _gp_kernel(inputs: Tensor, c: ModelCache) -> Tensor:
         """``k_a(x_i, X)``, `E x m x n`, at `m x gp_input_dim` inputs, from the cache ``c``
         (taken once by the caller: :attr:`cache` compares the hyper-parameters each time)."""
-        return c.signal_var[:, None, None] * torch.exp(
-            -0.5 * _sq_dist(inputs, c.X, c.inv_lengthscale_sq)
-        )
+        d2 = _sq_dist(inputs, c.X, c.inv_lengthscale_sq)
+        # values below 1e-150 (inputs far from the data) made 0 (see _FLUSH_VALUE)
+        k = torch.exp(-0.5 * d2).masked_fill(d2 > _FLUSH_SQ_DIST, 0.0)
+        return c.signal_var[:, None, None] * k
 
     def extra_repr(self) -> str:
         return f"input_dim={self.input_dim}, output_dim={self.output_dim}, num_data={self.num_data}"
