@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import importlib.util
 import os
 import random
 
@@ -42,3 +43,19 @@ def pytest_collection_modifyitems(config, items):
 def device(request) -> torch.device:
     """The devices to run device-generic tests on (CUDA when there is one)."""
     return torch.device(request.param)
+
+
+@pytest.fixture
+def benchmark_script():
+    """``benchmark_script(name)``: ``benchmarks/<name>.py`` as a module (benchmarks/ is
+    not a package)."""
+
+    def load(name: str):
+        path = os.path.join(os.path.dirname(__file__), "..", "benchmarks", f"{name}.py")
+        spec = importlib.util.spec_from_file_location(f"{name}_benchmark", path)
+        assert spec is not None and spec.loader is not None, path
+        mod = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(mod)
+        return mod
+
+    return load

@@ -302,17 +302,10 @@ def test_no_subnormal_numbers_in_the_kernel_or_the_inverse():
     )
 
 
-def test_subnormal_benchmark_runs_and_agrees():
+def test_subnormal_benchmark_runs_and_agrees(benchmark_script):
     """benchmarks/subnormal.py on its stored GP: the flush leaves the posterior as it was
     and no subnormal number in ``k iK`` (the times are printed, not asserted)."""
-    import importlib.util
-    import os
-
-    path = os.path.join(os.path.dirname(__file__), "..", "benchmarks", "subnormal.py")
-    spec = importlib.util.spec_from_file_location("subnormal_benchmark", path)
-    assert spec is not None and spec.loader is not None
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
+    mod = benchmark_script("subnormal")
     r = mod.measure(repeats=1)
     assert r["tiny_iK"] > 0.01 and r["subnormal_kiK"] > 0  # the case it is about
     assert r["subnormal_kiK_flushed"] == 0

@@ -707,30 +707,16 @@ def test_population_rollout_rejects_bad_members():
         prop.population_rollout(dyn, policy, {"centres": c[None]}, x0, -1)
 
 
-def test_population_benchmark_runs_and_agrees():
+def test_population_benchmark_runs_and_agrees(benchmark_script):
     """benchmarks/population.py: the population and one-by-one rollouts agree at round-off."""
-    import importlib.util
-    import os
-
-    path = os.path.join(os.path.dirname(__file__), "..", "benchmarks", "population.py")
-    spec = importlib.util.spec_from_file_location("population_benchmark", path)
-    assert spec is not None and spec.loader is not None
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
+    mod = benchmark_script("population")
     r = mod.measure(2, 30, particles=4, members=3, repeats=1)
     assert r["diff_1"] < 1e-10 and r["together"] > 0 and r["one_by_one"] > 0
 
 
-def test_propagation_floor_benchmark_times_every_part():
+def test_propagation_floor_benchmark_times_every_part(benchmark_script):
     """benchmarks/propagation.py's floor: Q's exponent, exponentials and products, timed."""
-    import importlib.util
-    import os
-
-    path = os.path.join(os.path.dirname(__file__), "..", "benchmarks", "propagation.py")
-    spec = importlib.util.spec_from_file_location("propagation_benchmark", path)
-    assert spec is not None and spec.loader is not None
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
+    mod = benchmark_script("propagation")
     r = mod.floor_worker(2, 30, repeats=1)
     assert r["exps_per_step"] == 3 * 30 * 30  # E(E+1)/2 pairs of n x n
     assert all(r[k] > 0 for k in ("exponent", "exp", "products", "total"))
