@@ -341,7 +341,7 @@ def print_floor_table(repeats: int) -> list[dict]:
     print()
     print(f"The GP layer's irreducible work over {CHAIN} steps (Q's exponent, exponentials and")
     print("products, nothing else) beside the full objective, measured in the same run,")
-    print(f"{torch.get_num_threads()} threads.")
+    print(f"{torch.get_num_threads()} thread(s).")
     print()
     hdr = (
         f"{'(D, n)':>10} {'exps/step':>10} {'exponent':>12} {'exp':>12} {'products':>12} "
