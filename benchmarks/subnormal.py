@@ -12,8 +12,7 @@ refitted to the 25.7 s of data of run S0's iteration 7 (docs/compass_gait_experi
 in two nearly independent blocks (3% of ``iK``'s entries are below 1e-150), and the
 `320 x 7` inputs of one particle step (step 70 of a 16-member CMA-ES generation of 20
 particles). It times ``k @ iK`` (the particle step's largest product) and the posterior
-there, with the flush and without it (the two constants set to 0 and infinity, the
-cache recomputed), side by side in one run, and prints the largest difference.
+there, with the flush and without it (the constant set to 0, the cache recomputed), side by side in one run, and prints the largest difference.
 
 Usage::
 
@@ -45,7 +44,7 @@ def measure(path: str = DATA, repeats: int = 5) -> dict:
         model.gp.covar_module.base_kernel.lengthscale = d["lengthscale"].unsqueeze(-2)
         model.gp.covar_module.outputscale = d["signal_var"]
         model.gp.likelihood.noise = d["noise_var"].unsqueeze(-1)
-    out, saved = {}, (gp_dynamics._FLUSH_VALUE, gp_dynamics._FLUSH_SQ_DIST)
+    out, saved = {}, gp_dynamics._FLUSH_VALUE
 
     def median(f):
         f()
@@ -60,8 +59,8 @@ def measure(path: str = DATA, repeats: int = 5) -> dict:
         return float(((t != 0) & (t.abs() < torch.finfo(t.dtype).tiny)).double().mean())
 
     try:
-        for name, consts in (("flushed", saved), ("not flushed", (0.0, float("inf")))):
-            gp_dynamics._FLUSH_VALUE, gp_dynamics._FLUSH_SQ_DIST = consts
+        for name, value in (("flushed", saved), ("not flushed", 0.0)):
+            gp_dynamics._FLUSH_VALUE = value
             model._cache = None  # iK again, under these constants
             c = model.cache
             k = model._gp_kernel(Xs, c)
@@ -73,7 +72,7 @@ def measure(path: str = DATA, repeats: int = 5) -> dict:
                 "subnormal_kiK": sub(k @ c.iK),
             }
     finally:
-        gp_dynamics._FLUSH_VALUE, gp_dynamics._FLUSH_SQ_DIST = saved
+        gp_dynamics._FLUSH_VALUE = saved
         model._cache = None
     a, b = out["flushed"], out["not flushed"]
     (ma, va), (mb, vb) = a["posterior_values"], b["posterior_values"]

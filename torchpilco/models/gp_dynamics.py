@@ -21,15 +21,15 @@ from dataclasses import dataclass
 
 import gpytorch
 import torch
+import torch.nn.functional as F
 from torch import Tensor, nn
 
 __all__ = ["GPDynamicsModel", "BatchExactGP", "FitConfig", "ModelCache"]
 
 # Values below 1e-150 in the test kernel and in (K + sigma^2 I)^-1 are set to 0: they
 # change no float64 result, and the subnormal numbers (< 2.2e-308) their products make
-# slow every matrix product they enter several fold. exp(-d2 / 2) < 1e-150 for d2 > 690.
+# slow every matrix product they enter several fold.
 _FLUSH_VALUE = 1e-150
-_FLUSH_SQ_DIST = 690.0
 
 
 class BatchExactGP(gpytorch.models.ExactGP):
@@ -460,10 +460,10 @@ class GPDynamicsModel(nn.Module):
     def _gp_kernel(inputs: Tensor, c: ModelCache) -> Tensor:
         """``k_a(x_i, X)``, `E x m x n`, at `m x gp_input_dim` inputs, from the cache ``c``
         (taken once by the caller: :attr:`cache` compares the hyper-parameters each time)."""
-        d2 = _sq_dist(inputs, c.X, c.inv_lengthscale_sq)
-        # values below 1e-150 (inputs far from the data) made 0 (see _FLUSH_VALUE)
-        k = torch.exp(-0.5 * d2).masked_fill(d2 > _FLUSH_SQ_DIST, 0.0)
-        return c.signal_var[:, None, None] * k
+        k = torch.exp(-0.5 * _sq_dist(inputs, c.X, c.inv_lengthscale_sq))
+        # values below 1e-150 (inputs far from the data) made 0 (see _FLUSH_VALUE); one
+        # fused pass, a third of the cost of a comparison and a masked_fill
+        return c.signal_var[:, None, None] * F.threshold(k, _FLUSH_VALUE, 0.0)
 
     def extra_repr(self) -> str:
         return f"input_dim={self.input_dim}, output_dim={self.output_dim}, num_data={self.num_data}"
