@@ -144,11 +144,13 @@ def _step_fn(impl, model, Din, E):
 _MEMORY_ENV = {**os.environ, "MALLOC_MMAP_THRESHOLD_": str(128 * 1024)}
 
 
-def _run_worker(cmd: list[str]) -> dict:
+def _run_worker(cmd: list[str], memory: bool = True) -> dict:
     """Times from a plain run of the worker ``cmd``, peak memory from a second run
-    (``--memory-only``: its first forward + backward pass, no timings)."""
+    (``--memory-only``: its first forward + backward pass, no timings) unless
+    ``memory`` is False."""
     out = {}
-    for args, env in (([], None), (["--memory-only"], _MEMORY_ENV)):
+    runs = (([], None), (["--memory-only"], _MEMORY_ENV))
+    for args, env in runs if memory else runs[:1]:
         res = subprocess.run(cmd + args, capture_output=True, text=True, check=False, env=env)
         if res.returncode != 0:
             return {"error": (res.stderr.strip().splitlines() or ["killed"])[-1]}
@@ -304,21 +306,23 @@ def floor_worker(D: int, n: int, repeats: int) -> dict:
     V = 0.1 * torch.randn(P, Dt + 2, n, generator=g)
     U[:, :, -1], V[:, -2, :] = 1.0, 1.0
     B = torch.randn(P, n, Dt + 2, generator=g)
-    Z = torch.empty(P, n, n)
+    Z, Q = torch.empty(P, n, n), torch.empty(P, n, n)
 
     def exponent():
         torch.bmm(U, V, out=Z)
 
     def exps():
-        torch.exp(Z, out=Z)
+        torch.exp(Z, out=Q)
 
     def products():
-        torch.bmm(Z, B)
+        torch.bmm(Q, B)
+
+    exponent()  # Z (and Q) hold values before any part is timed alone
+    exps()
 
     def chain(*parts):
         times = []
         for _ in range(repeats):
-            exponent()  # Z back to the exponent's values (exp works in place)
             t0 = time.perf_counter()
             for _ in range(CHAIN):
                 for part in parts:
@@ -329,7 +333,7 @@ def floor_worker(D: int, n: int, repeats: int) -> dict:
     chain(exponent, exps, products)  # warm-up
     return {
         "exponent": chain(exponent),
-        "exp": chain(exps, exponent),  # exp of the exponent's values, not of exps
+        "exp": chain(exps),
         "products": chain(products),
         "total": chain(exponent, exps, products),
         "exps_per_step": P * n * n,
@@ -352,16 +356,14 @@ def print_floor_table(repeats: int) -> list[dict]:
     rows = []
     for (D, n), target in zip(OBJECTIVE_CONFIGS, OBJECTIVE_TARGETS, strict=True):
         cmd = [sys.executable, __file__, "--floor-worker", str(D), str(n)]
-        f = _run_worker(cmd + ["--repeats", str(repeats)])
+        f = _run_worker(cmd + ["--repeats", str(repeats)], memory=False)
         o = _spawn_objective(D, n, repeats, "moment_matching")
         rows.append({"D": D, "n": n, "floor": f, "objective": o, "target": target})
         if "error" in f or "error" in o:
             print(f"{(D, n)!s:>10} failed: {f.get('error') or o.get('error')}")
             continue
-        # "exp" is timed together with the exponent that refills Z: take that out
-        t_exp = f["exp"] - f["exponent"]
         print(
-            f"{(D, n)!s:>10} {f['exps_per_step']:>10} {_fmt_t(f['exponent'])} {_fmt_t(t_exp)} "
+            f"{(D, n)!s:>10} {f['exps_per_step']:>10} {_fmt_t(f['exponent'])} {_fmt_t(f['exp'])} "
             f"{_fmt_t(f['products'])} {_fmt_t(f['total'])} {_fmt_t(o['fwd_bwd'])} "
             f"{_fmt_t(target)} {o['fwd_bwd'] / f['total']:9.1f} {target / f['total']:12.2f}"
         )
@@ -449,8 +451,7 @@ def main(argv=None) -> None:
         return
     if args.floor_worker:
         D, n = args.floor_worker
-        # (no memory figure: its arrays are fixed, `P x n x n` for Q)
-        print(json.dumps({} if args.memory_only else floor_worker(int(D), int(n), args.repeats)))
+        print(json.dumps(floor_worker(int(D), int(n), args.repeats)))
         return
     if args.floor:
         rows = print_floor_table(args.repeats)

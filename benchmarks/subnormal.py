@@ -61,14 +61,14 @@ def measure(path: str = DATA, repeats: int = 5) -> dict:
     try:
         for name, value in (("flushed", saved), ("not flushed", 0.0)):
             gp_dynamics._FLUSH_VALUE = value
-            model._cache = None  # iK again, under these constants
+            model._cache = None  # iK again, under this value
             c = model.cache
             k = model._gp_kernel(Xs, c)
             out[name] = {
                 "product": median(lambda: k @ c.iK),  # noqa: B023
                 "posterior": median(lambda: model.posterior(Xs)),
                 "posterior_values": model.posterior(Xs),
-                "tiny_iK": float(((c.iK != 0) & (c.iK.abs() < 1e-150)).double().mean()),
+                "tiny_iK": float(((c.iK != 0) & (c.iK.abs() < saved)).double().mean()),
                 "subnormal_kiK": sub(k @ c.iK),
             }
     finally:

@@ -104,6 +104,15 @@ class OptimizationCrash(RuntimeError):
     """A policy optimisation met a non-finite objective or gradient."""
 
 
+def check_start_states_from(value: str) -> None:
+    """Raise a ``ValueError`` unless ``value`` is a ``start_states_from`` choice
+    (``"best_trial"`` or ``"longest_trial"``; :class:`PILCOConfig`)."""
+    if value not in ("best_trial", "longest_trial"):
+        raise ValueError(
+            f"start_states_from must be 'best_trial' or 'longest_trial', got {value!r}"
+        )
+
+
 @dataclass
 class PILCOConfig:
     """Settings of the learning loop.
@@ -330,11 +339,7 @@ class PILCOConfig:
             raise ValueError(f"restarts must be non-negative, got {self.restarts}")
         if self.start_states < 0:
             raise ValueError(f"start_states must be non-negative, got {self.start_states}")
-        if self.start_states_from not in ("best_trial", "longest_trial"):
-            raise ValueError(
-                "start_states_from must be 'best_trial' or 'longest_trial', got "
-                f"{self.start_states_from!r}"
-            )
+        check_start_states_from(self.start_states_from)
         if not (self.start_state_var > 0 and math.isfinite(self.start_state_var)):
             raise ValueError(f"start_state_var must be positive, got {self.start_state_var}")
         if self.objective_models < 1:

@@ -270,8 +270,9 @@ class CompassGaitConfig:
             costing 1 for every step left of the horizon, as in
             :func:`trajectory_cost`; :class:`~torchpilco.PILCOConfig`).
         start_states: states of the best trial so far (a fall costing 1 for every step
-            left, as for ``warm_start``; or the longest, ``start_states_from``) that join ``p(x_0)`` in the search's objective,
-            each as ``N(x_t, start_state_var I)`` (``PILCOConfig.start_states``; with
+            left, as for ``warm_start``; or the longest, ``start_states_from``) that
+            join ``p(x_0)`` in the search's objective, each as ``N(x_t,
+            start_state_var I)`` (``PILCOConfig.start_states``; with
             particles, the particles are drawn from that mixture). A policy must then
             walk on from the states of its best walk, not only from the start.
         start_state_var: see ``start_states``.
@@ -510,11 +511,9 @@ class CompassGaitConfig:
             )
         if self.start_states < 0:
             raise ValueError(f"start_states must be non-negative, got {self.start_states}")
-        if self.start_states_from not in ("best_trial", "longest_trial"):
-            raise ValueError(
-                "start_states_from must be 'best_trial' or 'longest_trial', got "
-                f"{self.start_states_from!r}"
-            )
+        from torchpilco.pilco import check_start_states_from
+
+        check_start_states_from(self.start_states_from)
         if self.strike_input and self.propagator == "moment_matching":
             raise ValueError(
                 "strike_input needs propagator 'particles' or 'linearization' (the strike "
