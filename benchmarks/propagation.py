@@ -26,6 +26,9 @@ one that always keeps them;
 rollout's GP intermediates kept when they take at most 1 GiB, always recomputed in
 the backward pass, always kept), and ``particles_plain_var`` the default with the
 GP's variance differentiated by plain autograd instead of ``QuadForm``.
+``mm_compiled`` is the default layer with each rollout step (policy, GP layer, next
+state) compiled by ``torch.compile`` (the table gives the compilation's seconds; its
+peak memory includes the compiler's).
 
 Usage::
 
@@ -44,6 +47,7 @@ import resource
 import subprocess
 import sys
 import time
+import warnings
 
 import torch
 
@@ -242,6 +246,7 @@ def objective_worker(
         "particles_keep": tp.ParticleSampling(500, seed=0, cache_bytes=2**40),
         "particles_plain_var": tp.ParticleSampling(500, seed=0),
         "linearization": tp.Linearization(),
+        "mm_compiled": tp.MomentMatching(),  # each step torch.compile'd, below
     }[propagator]
     x0 = tp.Gaussian(0.1 * torch.ones(D), 1e-2 * torch.eye(D))
     if propagator == "particles_plain_var":
@@ -259,6 +264,27 @@ def objective_worker(
     def J():
         states = prop.rollout(model, policy, x0, CHAIN)
         return sum(cost.expected(s).mean for s in states)
+
+    if propagator == "mm_compiled":
+
+        def step(m, S):
+            return prop.step(model, policy, tp.Gaussian(m, S, validate=False))
+
+        compiled = torch.compile(step, dynamic=False)
+        _ = model.cache  # the GP's cached tensors exist before tracing
+
+        def J():  # noqa: F811 - the same objective, one compiled graph a step
+            x, total = x0, cost.expected(x0).mean
+            for _ in range(CHAIN):
+                x = compiled(x.mean, x.cov)
+                total = total + cost.expected(x).mean
+            return total
+
+        t0 = time.perf_counter()
+        with warnings.catch_warnings():  # the compiler's own deprecation warnings
+            warnings.simplefilter("ignore")
+            J().backward()
+        compile_s = time.perf_counter() - t0
 
     # memory: the peak of the first forward + backward pass over the resident memory
     # before it (measured after a warm-up, the allocator's retained pages would hide it)
@@ -283,6 +309,8 @@ def objective_worker(
             times.append(time.perf_counter() - t0)
         out["fwd_bwd" if backward else "fwd"] = sorted(times)[len(times) // 2]
     out["num_policy_parameters"] = policy.num_parameters
+    if propagator == "mm_compiled":
+        out["compile_s"] = compile_s
     return out
 
 
@@ -393,9 +421,10 @@ def print_objective_table(repeats: int, propagators: list[str]) -> list[dict]:
             if "error" in r:
                 print(f"{(D, n)!s:>10} {prop:>16} failed: {r['error']}")
                 continue
+            note = f"  (compiled in {r['compile_s']:.0f} s)" if "compile_s" in r else ""
             print(
                 f"{(D, n)!s:>10} {prop:>16} {_fmt_t(r['fwd'])} {_fmt_t(r['fwd_bwd'])} "
-                f"{_fmt_m(r['peak_bytes']):>12}"
+                f"{_fmt_m(r['peak_bytes']):>12}{note}"
             )
     return rows
 

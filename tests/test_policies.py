@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import shutil
+import warnings
+
 import pytest
 import torch
 
@@ -16,6 +19,7 @@ from torchpilco.policies import (
     saturation_moments,
 )
 from torchpilco.policies.rbf import rbf_moments
+from torchpilco.policies.saturation import _saturation_moments
 from torchpilco.propagation.base import PolicyLike
 from torchpilco.propagation.moment_matching import se_moments
 from torchpilco.testing import (
@@ -72,6 +76,33 @@ def test_saturation_gradcheck():
     assert torch.autograd.gradcheck(
         lambda m, A, u: saturation_moments(m, A @ A.mT, u), (m, A, u_max)
     )
+
+
+@pytest.mark.skipif(shutil.which("g++") is None, reason="torch.compile needs a C++ compiler")
+def test_saturation_gradient_under_torch_compile():
+    # the covariance's gradient compiled as in eager mode, and as finite differences
+    # (torch 2.13's compiler double-counted a block of the sums it was formed from)
+    m = torch.tensor([0.0035], requires_grad=True)
+    S = torch.tensor([[0.0032]], requires_grad=True)
+    u_max = torch.tensor([20.0])
+
+    def f(m, S):
+        _, cov, _ = _saturation_moments(m, S, u_max)
+        return cov.sum()
+
+    eager = torch.autograd.grad(f(m, S), (m, S))
+    torch._dynamo.reset()
+    with warnings.catch_warnings():  # the compiler's own deprecations; not ours to fix
+        warnings.simplefilter("ignore")
+        try:
+            compiled = torch.autograd.grad(torch.compile(f)(m, S), (m, S))
+        except torch._dynamo.exc.BackendCompilerFailed as err:  # e.g. no Python headers
+            pytest.skip(f"torch.compile cannot build here: {err}")
+    for a, b in zip(compiled, eager, strict=True):
+        torch.testing.assert_close(a, b, rtol=1e-12, atol=0)
+    h = 1e-6
+    fd = (f(m, S + h).detach() - f(m, S - h).detach()) / (2 * h)
+    torch.testing.assert_close(eager[1].squeeze(), fd, rtol=1e-7, atol=0)
 
 
 # -- linear policy ----------------------------------------------------------------------

@@ -112,14 +112,16 @@ def _saturation_moments(mean: Tensor, cov: Tensor, u_max: Tensor) -> tuple[Tenso
     cov_v = torch.cat([torch.cat([cov, 3.0 * cov], -1), torch.cat([3.0 * cov, 9.0 * cov], -1)], -2)
     # 2. exact moments of sin v
     M_v, V_v, g_v = _sinusoid_moments(mean_v, cov_v)
-    # 3. u = b (9 sin u' + sin 3u') with b = u_max / 8, in blocks of V_v
+    # 3. u = b W^T sin v with b = u_max / 8 and W = [9 I; I] (2F x F); products with W
+    #    rather than sums of V_v's blocks (the same numbers, and torch.compile's
+    #    gradient of the block sums double-counted a block: torch 2.13, CPU)
     b = u_max / 8.0
-    mean_u = b * (9.0 * M_v[..., :F] + M_v[..., F:])
-    V11, V12 = V_v[..., :F, :F], V_v[..., :F, F:]
-    V21, V22 = V_v[..., F:, :F], V_v[..., F:, F:]
-    cov_u = (b.unsqueeze(-1) * b) * (81.0 * V11 + 9.0 * (V12 + V21) + V22)
+    eye = torch.eye(F, dtype=mean.dtype, device=mean.device)
+    W = torch.cat([9.0 * eye, eye], 0)
+    mean_u = b * (M_v @ W)
+    cov_u = (b.unsqueeze(-1) * b) * (W.mT @ V_v @ W)
     # 4. expected derivative: d sin(3u')/du' = 3 cos(3u')
-    g = b * (9.0 * g_v[..., :F] + 3.0 * g_v[..., F:])
+    g = b * (g_v @ torch.cat([9.0 * eye, 3.0 * eye], 0))
     return mean_u, 0.5 * (cov_u + cov_u.mT), g
 
 
