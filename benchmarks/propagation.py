@@ -28,7 +28,8 @@ the backward pass, always kept), and ``particles_plain_var`` the default with th
 GP's variance differentiated by plain autograd instead of ``QuadForm``.
 ``mm_compiled`` is the default layer with each rollout step (policy, GP layer, next
 state) compiled by ``torch.compile`` (the table gives the compilation's seconds; its
-peak memory includes the compiler's).
+memory column counts from after the compilation, whose own high-water mark can hide the
+run's, so it is not comparable with the others).
 
 Usage::
 
