@@ -101,6 +101,26 @@ def test_compass_gait_study_flags_reach_the_config(capsys):
     assert "has no field 'branch'" in capsys.readouterr().err
 
 
+def test_preset_flag_sets_the_fields_under_set_and_the_flags(capsys):
+    """``--preset walk`` applies compass-gait's ``PRESETS["walk"]``; ``--set`` and the named
+    flags override it; an unknown preset, or one for an experiment without presets, is named."""
+    argv = ["compass-gait", "--preset", "walk", "--set", "num_particles=30", "--iterations", "4"]
+    assert cli.main([*argv, "--show-config"]) == 0
+    out = capsys.readouterr().out
+    assert "toe_off_impulse=5.0" in out and "velocity_term='hip_speed'" in out
+    assert "num_particles=30" in out and "iterations=4" in out
+    for command, preset, message in (
+        ("compass-gait", "run", "compass-gait has no preset 'run'; its presets are ['walk']"),
+        ("cartpole", "walk", "cartpole has no preset 'walk'; its presets are []"),
+    ):
+        with pytest.raises(SystemExit) as err:
+            cli.main([command, "--preset", preset, "--show-config"])
+        assert err.value.code == 2
+        assert message in capsys.readouterr().err
+    assert cli.main(["list"]) == 0
+    assert "--preset walk: toe_off_impulse=5" in capsys.readouterr().out
+
+
 def test_parser_errors_exit_with_usage():
     with pytest.raises(SystemExit) as err:
         cli.main(["cartpole", "--set", "num_basis=many"])

@@ -789,3 +789,57 @@ def test_smoke_run_with_the_hip_speed_state(tmp_path):
     res = run(_tiny(tmp_path, velocity_term="hip_speed", recording="auto"))
     assert res.records and np.isfinite(res.records[-1]["predicted_cost"])
     assert os.path.exists(tmp_path / "run" / "run.rrd")
+
+
+# -- the walk preset ------------------------------------------------------------------------
+
+
+def test_walk_preset_is_a_valid_configuration():
+    cfg = CompassGaitConfig.from_preset("walk", seed=3, num_particles=30)
+    cfg.validate()
+    assert (cfg.seed, cfg.num_particles) == (3, 30)  # the fields given win over the preset
+    assert cfg.toe_off_impulse == 5.0 and cfg.velocity_term == "hip_speed"
+    assert (cfg.propagator, cfg.optimizer) == ("moment_matching", "lbfgs")  # the paper's
+    assert (cfg.initial_horizon_seconds, cfg.horizon_seconds) == (2.0, 10.0)
+    # every entry is a field, and nothing else changed from the defaults
+    defaults = dataclasses.asdict(CompassGaitConfig())
+    changed = {k for k, v in dataclasses.asdict(cfg).items() if v != defaults[k]}
+    assert changed == set(cg.WALK_PRESET) | {"seed", "num_particles"}
+    with pytest.raises(ValueError, match="unknown preset 'run'.*'walk'"):
+        CompassGaitConfig.from_preset("run")
+
+
+@pytest.mark.parametrize("particles", [False, True], ids=["moment_matching", "cmaes_particles"])
+def test_smoke_run_of_the_walk_preset(tmp_path, particles):
+    """The preset, and the preset with CMA-ES on the strike-input GP's particles (the
+    docs' comparison)."""
+    extra = {}
+    if particles:
+        extra = dict(propagator="particles", optimizer="cmaes", strike_input=True,
+                     num_particles=20, fresh_random_numbers=True)  # fmt: skip
+    cfg = CompassGaitConfig.from_preset(
+        "walk", out=str(tmp_path / "run"), smoke=True, progress=False, recording="none", **extra
+    )
+    assert cfg.effective().cmaes_generations == 2  # smoke shrinks CMA-ES too
+    res = run(cfg)
+    assert res.records and np.isfinite(res.records[-1]["predicted_cost"])
+    assert os.path.exists(tmp_path / "run" / "learning_curve.png")
+
+
+def test_the_walk_of_the_preset_walks(tmp_path):
+    """benchmarks/data/compass_gait_walk_seed3: ``--preset walk --seed 3``'s iteration 3."""
+    root = os.path.join(
+        os.path.dirname(__file__), "..", "benchmarks", "data", "compass_gait_walk_seed3"
+    )
+    with open(os.path.join(root, "config.json")) as f:
+        settings = json.load(f)
+    settings["initial_mean"] = tuple(settings["initial_mean"])
+    cfg = CompassGaitConfig(**{**settings, "out": str(tmp_path), "progress": False})
+    assert cfg == CompassGaitConfig.from_preset(
+        "walk", seed=3, out=str(tmp_path), progress=False, keep_checkpoints=True
+    )  # the preset is what made it
+    learner = cg.make_learner(cfg).branch(os.path.join(root, "checkpoint_3.pt"))
+    assert learner.iteration == 3 and math.isclose(learner.data_seconds, 12.0)
+    with torch.no_grad():
+        test = evaluate_policy(cg._policy_fn(learner), cfg, learner.cost)
+    assert test["successes"] >= 9, test["successes"]  # 10 on the machine that made it

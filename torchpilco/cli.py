@@ -6,6 +6,7 @@ Usage::
     torchpilco cartpole --out runs/cp3 --iterations 8 --resume      # continue a run
     torchpilco compass-gait --out runs/b --branch runs/a/checkpoint_3.pt --propagator particles
     torchpilco pendulum --propagator particles --set num_particles=400 --set horizon=50
+    torchpilco compass-gait --preset walk --seed 3 --out runs/walk3   # the settings that walk
     torchpilco list                                                   # the experiments
 
 Each experiment is a plain dataclass configuration and a ``run(config)``
@@ -13,7 +14,9 @@ function, registered in :data:`EXPERIMENTS` (name -> ``(config class, run)``, th
 run function may be given as ``"module:function"`` so that it is imported only
 when used). ``--set key=value`` overrides any field of the configuration (values
 are parsed by the field's type: ``true``/``false`` for booleans, ``none`` for
-optional fields); the named flags override the fields of the same name.
+optional fields); the named flags override the fields of the same name. ``--preset
+NAME`` starts from a named set of such settings, a configuration class's ``PRESETS``
+(name -> field -> value text); ``--set`` and the named flags override it.
 """
 
 from __future__ import annotations
@@ -252,6 +255,12 @@ def _parser() -> argparse.ArgumentParser:
             help="override a configuration field (repeatable)",
         )
         p.add_argument(
+            "--preset",
+            metavar="NAME",
+            help="start from a named set of settings (the configuration's PRESETS, e.g. "
+            "compass-gait's 'walk'); --set and the flags above override it",
+        )
+        p.add_argument(
             "--show-config", action="store_true", help="print the configuration and exit"
         )
     return parser
@@ -265,6 +274,9 @@ def _list_experiments() -> str:
         for f in dataclasses.fields(cls):
             default = f.default if f.default is not dataclasses.MISSING else f.default_factory()  # type: ignore[misc,operator]
             lines.append(f"    {f.name} = {default!r}")
+        for preset, settings in getattr(cls, "PRESETS", {}).items():
+            text = " ".join(f"{k}={v}" for k, v in settings.items())
+            lines.append(f"    --preset {preset}: {text}")
     return "\n".join(lines)
 
 
@@ -285,7 +297,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     )
     cfg_spec, run = EXPERIMENTS[args.command]
     cfg_cls = _resolve(cfg_spec)
-    overrides = dict(args.overrides)
+    overrides = {}
+    if args.preset is not None:
+        presets = getattr(cfg_cls, "PRESETS", {})
+        if args.preset not in presets:
+            parser.error(
+                f"{args.command} has no preset {args.preset!r}; its presets are {sorted(presets)}"
+            )
+        overrides.update(presets[args.preset])
+    overrides.update(args.overrides)
     named = {
         "seed": args.seed,
         "iterations": args.iterations,

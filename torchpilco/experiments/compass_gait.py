@@ -94,7 +94,7 @@ import os
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 import torch
@@ -156,9 +156,34 @@ _VELOCITY_TERMS = ("soft_or", "stance_weighted", "hip_speed", "hip_speed_upright
 _COSTS = ("height", "height_velocity")
 
 
+#: ``--preset walk``: the settings that learn, from random torques, a walk passing the
+#: success test (docs/compass_gait_experiment.md, *The configuration that walks*): the
+#: paper's moment matching and L-BFGS, with the push-off of the paper's reference walker
+#: at 5 N s, the hip's speed as a fifth state with a cost on it, a horizon growing from
+#: 2 s to 10 s by 1 s after every trial that lasts it, trials 2 s past it, a start ten
+#: times as wide in the objective and an exploration bonus on the cost's spread.
+#: Field -> value text, as ``--set`` takes them.
+WALK_PRESET: dict[str, str] = {
+    "toe_off_impulse": "5",
+    "velocity_term": "hip_speed",
+    "target_speed": "0.6",
+    "velocity_width": "0.3",
+    "exploration": "-0.5",
+    "search_initial_var": "1e-3",
+    "horizon_seconds": "10",
+    "initial_horizon_seconds": "2",
+    "horizon_increment_seconds": "1",
+    "trial_extra_seconds": "2",
+    "iterations": "10",
+}
+
+
 @dataclass
 class CompassGaitConfig:
     """Settings of the compass gait experiment (see the module docstring).
+
+    Named sets of settings (:attr:`PRESETS`, ``torchpilco compass-gait --preset NAME``,
+    :meth:`from_preset`): ``"walk"``, :data:`WALK_PRESET`.
 
     Attributes:
         seed: seed of the run (policy initialisation, random torques, episodes).
@@ -406,6 +431,29 @@ class CompassGaitConfig:
     backend: str = "local"
     workers: int = 2
 
+    #: name -> settings (field -> value text, as ``--set`` takes them)
+    PRESETS: ClassVar[dict[str, dict[str, str]]] = {"walk": WALK_PRESET}
+
+    @classmethod
+    def from_preset(cls, name: str, **fields: Any) -> CompassGaitConfig:
+        """The configuration of preset ``name`` with ``fields`` changed.
+
+        Args:
+            name: a key of :attr:`PRESETS`, e.g. ``"walk"``.
+            **fields: fields to set beyond the preset (values of the fields' types).
+
+        Returns:
+            The configuration.
+
+        Raises:
+            ValueError: an unknown preset or field.
+        """
+        from torchpilco.cli import parse_fields
+
+        if name not in cls.PRESETS:
+            raise ValueError(f"unknown preset {name!r}; the presets are {sorted(cls.PRESETS)}")
+        return dataclasses.replace(cls(**parse_fields(cls, cls.PRESETS[name])), **fields)
+
     def validate(self) -> None:
         """Raise a ``ValueError`` naming the first bad field."""
         from torchpilco.experiments import PROPAGATORS
@@ -541,6 +589,7 @@ class CompassGaitConfig:
             num_particles=min(self.num_particles, 20),
             policy_iterations=2,
             policy_max_evals=3,
+            cmaes_generations=min(self.cmaes_generations, 2),
             restarts=0,
             fit_max_iter=5,
             test_starts=min(self.test_starts, 2),
@@ -1940,9 +1989,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--resume", action="store_true")
     p.add_argument("--smoke", action="store_true")
     p.add_argument("--no-progress", action="store_true")
+    p.add_argument("--preset", choices=sorted(CompassGaitConfig.PRESETS))
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
     args = p.parse_args(argv)
-    overrides = dict(kv.split("=", 1) for kv in args.overrides)
+    overrides = dict(CompassGaitConfig.PRESETS[args.preset]) if args.preset else {}
+    overrides.update(kv.split("=", 1) for kv in args.overrides)
     for key in ("seed", "seeds", "backend", "workers", "iterations", "out", "recording",
                 "propagator"):  # fmt: skip
         value = getattr(args, key)
