@@ -157,12 +157,13 @@ _COSTS = ("height", "height_velocity")
 
 
 #: ``--preset walk``: the settings that learn, from random torques, a walk passing the
-#: success test (docs/compass_gait_experiment.md, *The configuration that walks*): the
-#: paper's moment matching and L-BFGS, with the push-off of the paper's reference walker
-#: at 5 N s, the hip's speed as a fifth state with a cost on it, a horizon growing from
-#: 2 s to 10 s by 1 s after every trial that lasts it, trials 2 s past it, a start ten
-#: times as wide in the objective and an exploration bonus on the cost's spread.
-#: Field -> value text, as ``--set`` takes them.
+#: success test in 6 of 10 seeds (docs/compass_gait_experiment.md, *The configuration
+#: that walks*; the run stops there, and a longer loop loses the walk again). The paper's
+#: moment matching and L-BFGS, with the push-off of the paper's reference walker at 5 N s,
+#: the hip's speed as a fifth state with a cost on it, a horizon growing from 2 s to 10 s
+#: by 1 s after every trial that lasts it, trials 2 s past it, a start ten times as wide
+#: in the objective and an exploration bonus on the cost's spread. Field -> value text,
+#: as ``--set`` takes them.
 WALK_PRESET: dict[str, str] = {
     "toe_off_impulse": "5",
     "velocity_term": "hip_speed",
