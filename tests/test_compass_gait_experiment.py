@@ -6,6 +6,7 @@ import dataclasses
 import json
 import math
 import os
+from typing import Any
 
 import numpy as np
 import pytest
@@ -770,14 +771,20 @@ def test_phases_that_do_not_parse_are_named(phases, match):
         CompassGaitConfig(phases=phases, iterations=6).validate()
 
 
-def test_the_shipped_walk_walks(tmp_path):
-    """benchmarks/data/compass_gait_walk: the 8/10 walk the strike-input command starts from."""
-    root = os.path.join(os.path.dirname(__file__), "..", "benchmarks", "data", "compass_gait_walk")
+def _shipped_walk(name: str, checkpoint: str, tmp_path) -> tuple[CompassGaitConfig, Any]:
+    """The configuration of ``benchmarks/data/<name>`` (its ``config.json``, writing into
+    ``tmp_path``) and a learner branched from its ``checkpoint``."""
+    root = os.path.join(os.path.dirname(__file__), "..", "benchmarks", "data", name)
     with open(os.path.join(root, "config.json")) as f:
         settings = json.load(f)
     settings["initial_mean"] = tuple(settings["initial_mean"])
     cfg = CompassGaitConfig(**{**settings, "out": str(tmp_path), "branch": "", "progress": False})
-    learner = cg.make_learner(cfg).branch(os.path.join(root, "checkpoint_5.pt"))
+    return cfg, cg.make_learner(cfg).branch(os.path.join(root, checkpoint))
+
+
+def test_the_shipped_walk_walks(tmp_path):
+    """benchmarks/data/compass_gait_walk: the 8/10 walk the strike-input command starts from."""
+    cfg, learner = _shipped_walk("compass_gait_walk", "checkpoint_5.pt", tmp_path)
     assert learner.iteration == 5 and math.isclose(learner.data_seconds, 21.9)
     assert all(ep.events is not None for ep in learner.episodes)  # branchable into strike_input
     with torch.no_grad():
@@ -828,17 +835,10 @@ def test_smoke_run_of_the_walk_preset(tmp_path, particles):
 
 def test_the_walk_of_the_preset_walks(tmp_path):
     """benchmarks/data/compass_gait_walk_seed3: ``--preset walk --seed 3``'s iteration 3."""
-    root = os.path.join(
-        os.path.dirname(__file__), "..", "benchmarks", "data", "compass_gait_walk_seed3"
-    )
-    with open(os.path.join(root, "config.json")) as f:
-        settings = json.load(f)
-    settings["initial_mean"] = tuple(settings["initial_mean"])
-    cfg = CompassGaitConfig(**{**settings, "out": str(tmp_path), "progress": False})
+    cfg, learner = _shipped_walk("compass_gait_walk_seed3", "checkpoint_3.pt", tmp_path)
     assert cfg == CompassGaitConfig.from_preset(
         "walk", seed=3, out=str(tmp_path), progress=False, keep_checkpoints=True
     )  # the preset is what made it
-    learner = cg.make_learner(cfg).branch(os.path.join(root, "checkpoint_3.pt"))
     assert learner.iteration == 3 and math.isclose(learner.data_seconds, 12.0)
     with torch.no_grad():
         test = evaluate_policy(cg._policy_fn(learner), cfg, learner.cost)
