@@ -264,6 +264,8 @@ def test_parse_seeds_and_bad_config():
         ("trial_extra_seconds", -1.0),
         ("start_states_from", "worst_trial"),
         ("search_initial_var", -1e-3),
+        ("max_data_seconds", -1.0),
+        ("max_data_seconds", math.inf),
     ):
         with pytest.raises(ValueError, match=field):
             CompassGaitConfig(**{field: value}).validate()
@@ -521,6 +523,28 @@ def test_local_study_two_seeds(tmp_path):
     assert [p["seed"] for p in res.summary["per_seed"]] == [0, 1]
     a, b = (sm["learning_curve"]["cost"] for sm in res.summaries)
     assert a != b  # different seeds, different runs
+
+
+def test_median_seconds_to_success_counts_a_failed_seed_as_infinite():
+    def seeds(*values):
+        return [{"solved": v is not None, "solved_model_seconds": v or math.nan} for v in values]
+
+    assert cg.median_seconds_to_success(seeds(2.0, 7.0, None)) == 7.0
+    assert cg.median_seconds_to_success(seeds(2.0, 6.0, 8.0, None)) == 7.0
+    assert cg.median_seconds_to_success(seeds(2.0, 6.0, None, None)) == math.inf
+    with pytest.raises(ValueError, match="at least one seed"):
+        cg.median_seconds_to_success([])
+
+
+def test_max_data_seconds_stops_the_loop_and_a_resume(tmp_path):
+    """The data budget: the loop stops after the trial that reaches it; a resume past it
+    learns nothing more."""
+    cfg = _tiny(tmp_path, iterations=3, stop_when_solved=False, recording="none",
+                max_data_seconds=0.5)  # fmt: skip
+    res = run(cfg)
+    assert len(res.records) == 1 and res.learner.data_seconds >= 0.5
+    again = run(dataclasses.replace(cfg, resume=True))
+    assert len(again.records) == 1
 
 
 def test_ray_study(tmp_path):

@@ -350,6 +350,9 @@ class CompassGaitConfig:
         success_distance: distance up the slope a successful walk needs (m).
         success_min: successful starts a successful controller needs.
         stop_when_solved: stop iterating at the first success.
+        max_data_seconds: stop iterating once the data (random rollouts and trials)
+            reaches this many seconds, the issue's budget of 30 s (0: no limit; a resumed
+            run past it learns no further).
         strip_frames: frames of the gait strip.
         torch_threads: torch intra-op threads (1 is fastest for these small problems,
             many times faster than the default on a loaded 2-core machine).
@@ -426,6 +429,7 @@ class CompassGaitConfig:
     success_distance: float = 3.0
     success_min: int = 9
     stop_when_solved: bool = True
+    max_data_seconds: float = 0.0
     strip_frames: int = 8
     torch_threads: int = 1
     seeds: str = ""
@@ -540,6 +544,11 @@ class CompassGaitConfig:
             )
         if self.velocity_weight < 0:
             raise ValueError(f"velocity_weight must be non-negative, got {self.velocity_weight}")
+        if not (math.isfinite(self.max_data_seconds) and self.max_data_seconds >= 0):
+            raise ValueError(
+                f"max_data_seconds must be finite and >= 0 (0: no limit), "
+                f"got {self.max_data_seconds}"
+            )
         if not 1 <= self.success_min <= self.test_starts:
             raise ValueError(
                 f"success_min must be in [1, test_starts={self.test_starts}], "
@@ -707,7 +716,7 @@ def _run_phases(config: CompassGaitConfig) -> ExperimentResult:
         assert isinstance(res, ExperimentResult)
         result = res
         done.append({"phase": k, "end": end, "out": out, "solved": res.solved})
-        if res.solved and config.stop_when_solved:
+        if (res.solved and config.stop_when_solved) or _over_budget(config, res.learner):
             break
         source = os.path.join(out, CHECKPOINT_FILE)
     assert result is not None
@@ -1766,10 +1775,10 @@ def run(config: CompassGaitConfig) -> ExperimentResult | StudyResult:
         )
         if rec is not None:
             _log_walker(rec, lrn, record["iteration"], cfg)
-        return cfg.stop_when_solved and record["solved"]
+        return (cfg.stop_when_solved and record["solved"]) or _over_budget(cfg, lrn)
 
     already_solved = any(r.get("solved") for r in learner.records)
-    if not (cfg.stop_when_solved and already_solved):
+    if not (cfg.stop_when_solved and already_solved) and not _over_budget(cfg, learner):
         learner.learn(
             cfg.iterations,
             checkpoint_dir=cfg.out,
@@ -1786,6 +1795,10 @@ def run(config: CompassGaitConfig) -> ExperimentResult | StudyResult:
     _, final_walk = gait_strip(_policy_fn(learner), cfg, os.path.join(cfg.out, "gait.png"))
     result = _summarize(cfg, learner, initial, curve, final_walk, time.perf_counter() - t_start)
     return result
+
+
+def _over_budget(cfg: CompassGaitConfig, learner) -> bool:
+    return cfg.max_data_seconds > 0 and learner.data_seconds >= cfg.max_data_seconds
 
 
 def _title(cfg: CompassGaitConfig) -> str:
@@ -1870,7 +1883,11 @@ def run_study(
 
     Returns:
         A :class:`StudyResult`; writes ``study.json`` and ``learning_curve.png`` (mean
-        over the seeds with twice the standard error) into ``config.out``.
+        over the seeds with twice the standard error) into ``config.out``. The
+        summary's ``median_solved_model_seconds`` is the issue's median: over all
+        seeds, of the data the first passing policy was learned from, a seed without a
+        success counting as infinite (``null`` in the JSON when half the seeds or more
+        have none).
     """
     seeds = parse_seeds(seeds)
     if backend not in ("local", "ray"):
@@ -1913,6 +1930,7 @@ def run_study(
             "solved": sm["solved"],
             "solved_at_seconds": sm["solved_at_seconds"],
             "solved_at_iteration": sm["solved_at_iteration"],
+            "solved_model_seconds": sm["solved_model_seconds"],
             "iterations": sm["iterations"],
             "data_seconds": sm["data_seconds"],
             "wall_seconds": sm["wall_seconds"],
@@ -1933,6 +1951,7 @@ def run_study(
         "solved_at_seconds": float(np.median(at)) if at else math.nan,
         "median_seconds_at_success": float(np.median(at)) if at else math.nan,
         "max_seconds_at_success": float(np.max(at)) if at else math.nan,
+        "median_solved_model_seconds": median_seconds_to_success(per_seed),
         "iterations": int(max(p["iterations"] for p in per_seed)),
         "data_seconds": float(np.median([p["data_seconds"] for p in per_seed])),
         "wall_seconds": time.perf_counter() - t0,
@@ -1942,6 +1961,24 @@ def run_study(
     }
     write_json(os.path.join(config.out, "study.json"), summary)
     return StudyResult(summaries, summary)
+
+
+def median_seconds_to_success(per_seed: Sequence[dict[str, Any]]) -> float:
+    """The median over seeds of the data the first passing policy was learned from.
+
+    A seed without a success counts as infinite: the issue's median is over all seeds,
+    not over those that succeeded.
+
+    Args:
+        per_seed: one dict per seed with ``solved`` and ``solved_model_seconds``.
+
+    Returns:
+        The median in seconds; ``inf`` when half the seeds or more have no success.
+    """
+    if not per_seed:
+        raise ValueError("median_seconds_to_success needs at least one seed")
+    values = [float(p["solved_model_seconds"]) if p["solved"] else math.inf for p in per_seed]
+    return float(np.median(values))
 
 
 def _run_ray(jobs: list[dict[str, Any]], workers: int) -> list[dict[str, Any]]:
