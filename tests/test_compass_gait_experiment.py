@@ -208,6 +208,17 @@ def test_mirror_policy_init_from_states():
         pi.init_from_states(torch.randn(3, 5))
 
 
+def test_mirror_policy_init_random_is_its_construction_draw():
+    """init_random redraws every parameter as the constructor does (restart_from="random")."""
+    a = cg.MirrorRBFPolicy(6, generator=torch.Generator().manual_seed(4)).double()
+    b = cg.MirrorRBFPolicy(6, generator=torch.Generator().manual_seed(5)).double()
+    b.init_random(torch.Generator().manual_seed(4))
+    for p, q in zip(a.parameters(), b.parameters(), strict=True):
+        torch.testing.assert_close(p, q)
+    learner = cg.make_learner(CompassGaitConfig(restart_from="random", restarts=1, progress=False))
+    assert learner.config.restart_from == "random" and learner.config.restarts == 1
+
+
 def test_cost_values_and_shape():
     """The cost lies in [0, 1]; it is 0 for an upright stance leg walking at v*."""
     for coordinates in ("left_right", "stance_swing"):
@@ -265,6 +276,7 @@ def test_parse_seeds_and_bad_config():
         ("start_states_from", "worst_trial"),
         ("search_initial_var", -1e-3),
         ("max_data_seconds", -1.0),
+        ("restart_from", "elsewhere"),
         ("max_data_seconds", math.inf),
     ):
         with pytest.raises(ValueError, match=field):

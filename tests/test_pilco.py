@@ -131,6 +131,35 @@ def test_optimizer_options(optimizer):
         assert learner.objective().item() == pytest.approx(summary["objective_after"], rel=1e-10)
 
 
+def test_random_restarts_start_from_the_policys_own_initialisation():
+    """restart_from="random": each restart begins at a fresh init_random draw (not near
+    the optimised policy), and the best run of all is kept."""
+    learner = make_learner(restarts=2, restart_from="random", policy_max_evals=8)
+    starts = []
+    init = learner.policy.init_random
+
+    def spy(generator=None):
+        init(generator)
+        starts.append(torch.cat([p.detach().flatten() for p in learner.policy.parameters()]))
+
+    learner.policy.init_random = spy
+    learner.initial_data()
+    learner.fit_model()
+    summary = learner.optimize_policy()
+    assert len(starts) == 2 and not torch.equal(starts[0], starts[1])
+    assert max(float(s.abs().max()) for s in starts) > 0.3  # a standard-normal draw
+    with torch.no_grad():
+        assert learner.objective().item() == pytest.approx(summary["objective_after"], rel=1e-10)
+    # a policy without init_random cannot restart at random
+    policy = torch.nn.Linear(1, 1)
+    env, x0 = Integrator(), tp.Gaussian(torch.zeros(1), torch.eye(1))
+    cost = SaturatingCost(target=torch.tensor([1.0]), weight=torch.tensor([1.0]))
+    with pytest.raises(ValueError, match="restart_from='random' needs a policy with init_random"):
+        PILCO(env, policy, cost, tp.MomentMatching(), 5, x0, PILCOConfig(restart_from="random"))
+    with pytest.raises(ValueError, match="restart_from"):
+        PILCOConfig(restart_from="anywhere").validate()
+
+
 def test_stalled_policy_is_reinitialised(caplog):
     """A policy whose bases lie far from every state has no gradient (L-BFGS stops after one
     evaluation); the learner re-initialises it from p(x_0) and optimises again."""

@@ -219,9 +219,15 @@ class PILCOConfig:
             ``best_trial`` is an iteration's policy ranked by that mean (its
             ``episode``, for ``start_states``, the iteration's lowest-scoring trial),
             and the horizon grows (``horizon_increment``) when every trial lasts it.
-        restarts: extra optimisations from perturbed parameters (the best is kept).
+        restarts: extra optimisations per iteration (the best objective is kept), each
+            from the starting point ``restart_from`` gives.
         restart_noise: standard deviation of the (absolute) Gaussian perturbation of
-            every policy parameter for a restart.
+            every policy parameter for a ``"perturbed"`` restart.
+        restart_from: ``"perturbed"`` (the optimised policy with every parameter
+            perturbed by ``restart_noise``: a local search) or ``"random"`` (the
+            policy's own random initialisation, ``policy.init_random(generator)``,
+            the paper's standard normal for the RBF networks: a global search whose
+            best run is kept by its objective; without ``restart_init``).
         crash_retries: after a numerical failure of the optimisation, continue this
             many times from the best point so far with a fresh optimiser (half the
             step each time) while evaluations are left.
@@ -283,6 +289,7 @@ class PILCOConfig:
     trials_per_iteration: int = 1
     restarts: int = 0
     restart_noise: float = 0.1
+    restart_from: str = "perturbed"
     crash_retries: int = 2
     stall_restarts: int = 3
     max_rejected_in_a_row: int = 10
@@ -361,6 +368,10 @@ class PILCOConfig:
                 raise ValueError(f"{name} must be positive, got {getattr(self, name)}")
         if self.restart_noise < 0:
             raise ValueError(f"restart_noise must be non-negative, got {self.restart_noise}")
+        if self.restart_from not in ("perturbed", "random"):
+            raise ValueError(
+                f"restart_from must be 'perturbed' or 'random', got {self.restart_from!r}"
+            )
         if not isinstance(self.fit, FitConfig):
             raise TypeError(f"fit must be a FitConfig, got {type(self.fit).__name__}")
 
@@ -623,6 +634,15 @@ class PILCO:
         self.features = self._features(features)
         self.absolute_targets = absolute_target_indices(absolute_targets, self.state_dim)
         self.restart_init = restart_init
+        if (
+            self.config.restart_from == "random"
+            and restart_init is None
+            and not callable(getattr(policy, "init_random", None))
+        ):
+            raise ValueError(
+                f"restart_from='random' needs a policy with init_random(generator) or a "
+                f"restart_init; {type(policy).__name__} has neither"
+            )
         self.dt = float(
             self.config.dt if self.config.dt is not None else getattr(env.unwrapped, "dt", 1.0)
         )
@@ -1029,14 +1049,20 @@ class PILCO:
     def _reinitialize_policy(self, params: list[Tensor], fresh: bool = False) -> None:
         """A restart's starting point.
 
-        ``restart_init(policy, generator)`` if given; else, for a ``fresh`` start of a
-        policy with ``init_from_states`` (RBF networks), centres drawn from the policy's
-        view of the search's ``p(x_0)`` (:attr:`search_initial_state`); else every
-        parameter perturbed by ``restart_noise``.
+        ``restart_init(policy, generator)`` if given; else, for a configured restart
+        with ``restart_from="random"``, ``policy.init_random(generator)``; else, for a
+        ``fresh`` start of a policy with ``init_from_states`` (RBF networks), centres
+        drawn from the policy's view of the search's ``p(x_0)``
+        (:attr:`search_initial_state`); else every parameter perturbed by
+        ``restart_noise``.
         """
         g = torch.Generator().manual_seed(int(self.rng.integers(2**63 - 1)))
         if self.restart_init is not None:
             self.restart_init(self.policy, g)
+            return
+        if not fresh and self.config.restart_from == "random":
+            with torch.no_grad():
+                self.policy.init_random(g)  # type: ignore[operator]
             return
         init = getattr(self.policy, "init_from_states", None)
         if fresh and callable(init):

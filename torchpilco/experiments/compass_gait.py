@@ -310,9 +310,12 @@ class CompassGaitConfig:
         trials_per_iteration: trials of each iteration's policy, each from its own
             start drawn from ``p(x_0)`` (``PILCOConfig.trials_per_iteration``; 1: PILCO).
             Every trial's seconds count as data.
-        restarts: optimisation restarts per iteration (from the optimised policy with every
-            parameter perturbed by ``N(0, restart_noise^2)``; the best is kept).
-        restart_noise: see ``restarts``.
+        restarts: optimisation restarts per iteration (the best objective is kept), each
+            from the point ``restart_from`` gives.
+        restart_noise: see ``restart_from``.
+        restart_from: ``"perturbed"``: the optimised policy with every parameter
+            perturbed by ``N(0, restart_noise^2)``; ``"random"``: a new standard-normal
+            draw of every parameter, as the first policy.
         fit_max_iter: GP fitting iterations.
         max_leg_angle: fall threshold of a leg's angle from the vertical (rad).
         toe_off_impulse: the trailing leg's push-off at every heel strike (N s, along the
@@ -415,6 +418,7 @@ class CompassGaitConfig:
     trials_per_iteration: int = 1
     restarts: int = 0
     restart_noise: float = 0.3
+    restart_from: str = "perturbed"
     fit_max_iter: int = 60
     max_leg_angle: float = math.pi / 2
     toe_off_impulse: float = 0.0
@@ -544,6 +548,10 @@ class CompassGaitConfig:
             )
         if self.velocity_weight < 0:
             raise ValueError(f"velocity_weight must be non-negative, got {self.velocity_weight}")
+        if self.restart_from not in ("perturbed", "random"):
+            raise ValueError(
+                f"restart_from must be 'perturbed' or 'random', got {self.restart_from!r}"
+            )
         if not (math.isfinite(self.max_data_seconds) and self.max_data_seconds >= 0):
             raise ValueError(
                 f"max_data_seconds must be finite and >= 0 (0: no limit), "
@@ -835,8 +843,12 @@ class MirrorRBFPolicy(Policy):
             self.weights = values
         else:
             self.targets = values
+        self.init_random(generator)
+
+    def init_random(self, generator: torch.Generator | None = None) -> None:
+        """Every parameter from a standard normal (the paper's initialisation)."""
         with torch.no_grad():
-            for p in (self.centres, self.log_lengthscales, values):
+            for p in (self.centres, self.log_lengthscales, self._values):
                 p.normal_(generator=generator)
 
     def init_from_states(
@@ -1191,6 +1203,7 @@ def make_learner(config: CompassGaitConfig):
         termination_cost=1.0,  # a fall: lying on the ground (trajectory_cost)
         restarts=cfg.restarts,
         restart_noise=cfg.restart_noise,
+        restart_from=cfg.restart_from,
         fit=FitConfig(max_iter=cfg.fit_max_iter),
         progress=cfg.progress,
         keep_checkpoints=cfg.keep_checkpoints,
@@ -1309,7 +1322,7 @@ def guard_augmentation(gamma: float, dt: float, state_dim: int = 4):
     strike's jump (the swap of the legs) into its neighbourhood, predicting partial
     strikes that the walker cannot make; with ``g`` as a fifth input the GP's
     predictions away from its data are less exploitable (measured in
-    docs/compass_gait_experiment.md, *Model bias under the strongest search*; the
+    docs/compass_gait_history.md, *Model bias under the strongest search*; the
     one-step error on the data is unchanged). The map is linear, so ``p(z)`` is exact
     for a Gaussian state. Left/right states ``[q_l, q_r, dq_l, dq_r]`` give the same
     ``g`` with ``q_l + q_r = th_st + th_sw`` (the labels swap, the sum does not), so it
