@@ -48,6 +48,7 @@ nav:
   - Experiments:
       - glob:policy_search.md
       - glob:compass_gait_experiment.md
+      - glob:compass_gait_history.md
       - glob:biped_model.md
       - glob:biped_control.md
   - API reference:

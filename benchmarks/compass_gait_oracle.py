@@ -1,6 +1,6 @@
 """Policy search on the compass gait with the *true* dynamics as the model.
 
-The compass gait loop fails to learn a walk (docs/compass_gait_experiment.md). This
+The compass gait loop fails to learn a walk (docs/compass_gait_history.md). This
 script asks whether that is the learned model's fault: it replaces the GP by the
 walker's own equations (a differentiable torch port of
 :mod:`walkers.compass_gait`: RK4 substeps of the swing phase, the heel-strike guard

@@ -7,7 +7,7 @@ their products with small kernel values at test inputs far from most of the data
 below 2.2e-308: subnormal numbers, which the CPU handles in microcode, many times slower.
 This script fits nothing. It rebuilds a GP from ``benchmarks/data/subnormal_gp.pt``: the
 inputs (`514 x 7`, mirrored), hyper-parameters and feature mask of the strike-input GP
-refitted to the 25.7 s of data of run S0's iteration 7 (docs/compass_gait_experiment.md,
+refitted to the 25.7 s of data of run S0's iteration 7 (docs/compass_gait_history.md,
 *A walk that runs down*), where the strike input's short length-scale splits the data
 in two nearly independent blocks (3% of ``iK``'s entries are below 1e-150), and the
 `320 x 7` inputs of one particle step (step 70 of a 16-member CMA-ES generation of 20

@@ -5,7 +5,7 @@ rates jump within the control period. Over ``[z; u]`` alone a smooth kernel cann
 place that jump (a control period holds a strike on one side of a hyper-surface through
 all the state's dimensions and none on the other) and spends it as noise: on the compass
 gait's data the GP's noise on the rates is 0.16 rad/s per period, and 0.005 with the
-strike as an input (docs/compass_gait_experiment.md, *The heel strike as an input of its
+strike as an input (docs/compass_gait_history.md, *The heel strike as an input of its
 own*). :class:`EventGPDynamicsModel` gives the GPs an indicator ``e`` of whether
 the period held an event, from the environment's contact signal, so that they learn the
 two regimes apart; to predict, it decides ``e`` from a guard function of the state, the
