@@ -535,6 +535,11 @@ def test_local_study_two_seeds(tmp_path):
     assert [p["seed"] for p in res.summary["per_seed"]] == [0, 1]
     a, b = (sm["learning_curve"]["cost"] for sm in res.summaries)
     assert a != b  # different seeds, different runs
+    # neither tiny seed succeeds: the median is then infinite (null in the JSON)
+    assert res.summary["median_solved_model_seconds"] == math.inf
+    study = json.loads((out / "study.json").read_text())
+    assert study["median_solved_model_seconds"] is None
+    assert all("solved_model_seconds" in p for p in study["per_seed"])
 
 
 def test_median_seconds_to_success_counts_a_failed_seed_as_infinite():

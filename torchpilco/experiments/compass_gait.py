@@ -2059,8 +2059,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s: %(message)s")
     result = run(config)
     s = result.summary
-    print(" ".join(f"{k}={s.get(k)}" for k in ("task", "solved", "solved_at_seconds", "iterations",
-                                               "data_seconds")))  # fmt: skip
+    keys = ["task", "solved", "solved_at_seconds", "iterations", "data_seconds"]
+    if isinstance(result, StudyResult):
+        keys[2:3] = ["success_rate", "median_solved_model_seconds"]
+    print(" ".join(f"{k}={s.get(k)}" for k in keys))
     return 0
 
 
