@@ -113,6 +113,10 @@ def check_start_states_from(value: str) -> None:
         )
 
 
+#: the starting points of a configured restart (``PILCOConfig.restart_from``)
+RESTART_FROM = ("perturbed", "random")
+
+
 @dataclass
 class PILCOConfig:
     """Settings of the learning loop.
@@ -227,7 +231,8 @@ class PILCOConfig:
             perturbed by ``restart_noise``: a local search) or ``"random"`` (the
             policy's own random initialisation, ``policy.init_random(generator)``,
             the paper's standard normal for the RBF networks: a global search whose
-            best run is kept by its objective; without ``restart_init``).
+            best run is kept by its objective). A ``restart_init`` given to
+            :class:`PILCO` replaces either.
         crash_retries: after a numerical failure of the optimisation, continue this
             many times from the best point so far with a fresh optimiser (half the
             step each time) while evaluations are left.
@@ -368,7 +373,7 @@ class PILCOConfig:
                 raise ValueError(f"{name} must be positive, got {getattr(self, name)}")
         if self.restart_noise < 0:
             raise ValueError(f"restart_noise must be non-negative, got {self.restart_noise}")
-        if self.restart_from not in ("perturbed", "random"):
+        if self.restart_from not in RESTART_FROM:
             raise ValueError(
                 f"restart_from must be 'perturbed' or 'random', got {self.restart_from!r}"
             )

@@ -548,7 +548,9 @@ class CompassGaitConfig:
             )
         if self.velocity_weight < 0:
             raise ValueError(f"velocity_weight must be non-negative, got {self.velocity_weight}")
-        if self.restart_from not in ("perturbed", "random"):
+        from torchpilco.pilco import RESTART_FROM
+
+        if self.restart_from not in RESTART_FROM:
             raise ValueError(
                 f"restart_from must be 'perturbed' or 'random', got {self.restart_from!r}"
             )
