@@ -11,8 +11,8 @@ cells = [
         "`torchpilco compass-gait` on the command line; `docs/compass_gait_experiment.md` has "
         "the measured numbers.\n\n"
         "Set `TORCHPILCO_SMOKE_TEST=1` to run everything tiny, in a minute or two (the tests "
-        "do); without it the last part runs the full default experiment (up to about ten "
-        "minutes on two cores)."
+        "do); without it the last part runs the full experiment with the settings that walk "
+        "(under a minute on two cores)."
     ),
     nbf.v4.new_code_cell(
         "import os\n"
@@ -94,10 +94,23 @@ cells = [
         "`cg.run(config)` learns until the success test passes (from 10 starts drawn from "
         "`p(x_0)`, 10 s of walking each: no fall, at least 10 steps and 3 m up the slope, in at "
         "least 9 of the 10) or the iterations run out. It writes the checkpoint, "
-        "`learning_curve.png` (Fig. 5), `gait.png` and the Rerun recording `run.rrd`."
+        "`learning_curve.png` (Fig. 5), `gait.png` and the Rerun recording `run.rrd`.\n\n"
+        "The run below uses the settings that learn the walk (`--preset walk` on the command "
+        "line): the paper's loop, plus the push-off of the paper's reference walker at "
+        "5 N s, the hip's speed as a fifth state with a cost on it, a horizon that grows "
+        "from 2 s to 10 s, trials 2 s past it, a start ten times as wide in the objective, "
+        "and a bonus on the cost's spread. With seed 3 it learns the walk in three "
+        "iterations, from 7 s of data (under a minute on two cores; it does so in 6 of "
+        "10 seeds, see the docs)."
     ),
     nbf.v4.new_code_cell(
-        "result = cg.run(config)\n"
+        "walk = cg.CompassGaitConfig.from_preset(\n"
+        "    'walk', seed=3, out=os.path.join(OUT, 'walk'), progress=False, smoke=SMOKE_TEST\n"
+        ")\n"
+        "print({k: getattr(walk, k) for k in cg.WALK_PRESET})"
+    ),
+    nbf.v4.new_code_cell(
+        "result = cg.run(walk)\n"
         "s = result.summary\n"
         "print('solved:', s['solved'], ' at', s['solved_at_seconds'], 's of data;',\n"
         "      'iterations:', s['iterations'], ' data:', round(s['data_seconds'], 1), 's')\n"
@@ -106,9 +119,9 @@ cells = [
         "    print(f\"iteration {r['iteration']}: {r['data_seconds']:.1f} s of data, \"\n"
         "          f\"{t['successes']}/{len(t['success'])} successes, mean distance \"\n"
         "          f\"{np.mean(t['distance']):.2f} m, cost {t['trajectory_cost']:.3f}\")\n"
-        "display(Image(filename=os.path.join(OUT, 'learning_curve.png')))\n"
-        "display(Image(filename=os.path.join(OUT, 'gait.png')))\n"
-        "print(sorted(os.listdir(OUT)))"
+        "display(Image(filename=os.path.join(walk.out, 'learning_curve.png')))\n"
+        "display(Image(filename=os.path.join(walk.out, 'gait.png')))\n"
+        "print(sorted(os.listdir(walk.out)))"
     ),
     nbf.v4.new_markdown_cell(
         "`rerun run.rrd` shows, for every iteration, the walker's trial (`iterations/<k>/walker`) "
