@@ -113,8 +113,11 @@ def check_start_states_from(value: str) -> None:
         )
 
 
-#: the starting points of a configured restart (``PILCOConfig.restart_from``)
-RESTART_FROM = ("perturbed", "random")
+def check_restart_from(value: str) -> None:
+    """Raise a ``ValueError`` unless ``value`` is a ``restart_from`` choice
+    (``"perturbed"`` or ``"random"``; :class:`PILCOConfig`)."""
+    if value not in ("perturbed", "random"):
+        raise ValueError(f"restart_from must be 'perturbed' or 'random', got {value!r}")
 
 
 @dataclass
@@ -373,10 +376,7 @@ class PILCOConfig:
                 raise ValueError(f"{name} must be positive, got {getattr(self, name)}")
         if self.restart_noise < 0:
             raise ValueError(f"restart_noise must be non-negative, got {self.restart_noise}")
-        if self.restart_from not in RESTART_FROM:
-            raise ValueError(
-                f"restart_from must be 'perturbed' or 'random', got {self.restart_from!r}"
-            )
+        check_restart_from(self.restart_from)
         if not isinstance(self.fit, FitConfig):
             raise TypeError(f"fit must be a FitConfig, got {type(self.fit).__name__}")
 

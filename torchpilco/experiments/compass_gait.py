@@ -548,12 +548,6 @@ class CompassGaitConfig:
             )
         if self.velocity_weight < 0:
             raise ValueError(f"velocity_weight must be non-negative, got {self.velocity_weight}")
-        from torchpilco.pilco import RESTART_FROM
-
-        if self.restart_from not in RESTART_FROM:
-            raise ValueError(
-                f"restart_from must be 'perturbed' or 'random', got {self.restart_from!r}"
-            )
         if not (math.isfinite(self.max_data_seconds) and self.max_data_seconds >= 0):
             raise ValueError(
                 f"max_data_seconds must be finite and >= 0 (0: no limit), "
@@ -579,9 +573,10 @@ class CompassGaitConfig:
             )
         if self.start_states < 0:
             raise ValueError(f"start_states must be non-negative, got {self.start_states}")
-        from torchpilco.pilco import check_start_states_from
+        from torchpilco.pilco import check_restart_from, check_start_states_from
 
         check_start_states_from(self.start_states_from)
+        check_restart_from(self.restart_from)
         if self.strike_input and self.propagator == "moment_matching":
             raise ValueError(
                 "strike_input needs propagator 'particles' or 'linearization' (the strike "
