@@ -18,7 +18,9 @@ from walkers.compass_gait import (
     CompassGaitParams,
     _make_rhs,
     angular_momentum,
+    at_rest,
     collect_rollout,
+    double_support_forces,
     find_passive_fixed_point,
     heel_strike_guard,
     hip_kinematics,
@@ -32,6 +34,7 @@ from walkers.compass_gait import (
     stance_swing_to_left_right,
     swing_dynamics,
     swing_foot_clearance,
+    swing_foot_lift_rate,
     swing_foot_position,
     toe_off_impact_map,
     walker_geometry,
@@ -75,6 +78,13 @@ def test_check_env_normalized_actions_without_any_warning():
 
 def test_check_env_stance_swing_coordinates():
     env = gymnasium.make(ENV_ID, coordinates="stance_swing", normalized_actions=True)
+    check_env(env.unwrapped, skip_render_check=True)
+    env.close()
+
+
+def test_check_env_with_double_support():
+    params = CompassGaitParams(double_support=True)
+    env = gymnasium.make(ENV_ID, params=params, normalized_actions=True)
     check_env(env.unwrapped, skip_render_check=True)
     env.close()
 
@@ -447,6 +457,105 @@ def test_state_on_the_guard_strikes_immediately():
     res = simulate(pre, 0.01, 0.0, p)
     assert res.impacts[0].t == 0.0
     np.testing.assert_array_equal(res.impacts[0].post, impact_map(pre, p))
+
+
+# -- double support (Fig. 4's stop) ----------------------------------------------------------
+
+DOUBLE = CompassGaitParams(double_support=True)
+
+
+def test_double_support_forces_hold_the_walker_still():
+    """At rest on both feet the two ground forces carry the weight, make the swing phase's
+    accelerations vanish (checked through a finite-difference Jacobian of the swing foot),
+    and their normal parts are positive and do not depend on the hip torque."""
+    p = DOUBLE
+    rng = np.random.default_rng(11)
+    th_st = -rng.uniform(0.05, 0.45, 8)
+    y = np.stack([th_st, 2 * p.gamma - th_st, np.zeros(8), np.zeros(8)], axis=1)
+    weight = (p.m_h + 2 * p.m) * p.g
+    for u in (0.0, 20.0, -20.0):
+        f_sw, f_st = double_support_forces(y, u, p)
+        # 1. the weight, in the slope frame: along -W sin(gamma), normal W cos(gamma)
+        np.testing.assert_allclose(
+            f_sw + f_st, [[-weight * math.sin(p.gamma), weight * math.cos(p.gamma)]] * 8, atol=1e-10
+        )
+        assert np.all(f_sw[:, 1] > 0) and np.all(f_st[:, 1] > 0)
+        np.testing.assert_allclose(
+            f_sw[:, 1], double_support_forces(y, 0.0, p)[0][:, 1], rtol=1e-12
+        )
+        # 2. the swing foot's force, as generalised force J^T F, cancels the accelerations
+        cg, sg = math.cos(p.gamma), math.sin(p.gamma)
+        F = np.stack(
+            [cg * f_sw[:, 0] + sg * f_sw[:, 1], -sg * f_sw[:, 0] + cg * f_sw[:, 1]], axis=1
+        )
+        h = 1e-6
+        for k in range(len(y)):
+            J = np.empty((2, 2))
+            for j in range(2):
+                e = np.zeros(4)
+                e[j] = h
+                J[:, j] = (swing_foot_position(y[k] + e, p) - swing_foot_position(y[k] - e, p)) / (
+                    2 * h
+                )
+            qdd = swing_dynamics(y[k], u, p)[2:] + np.linalg.solve(mass_matrix(y[k], p), J.T @ F[k])
+            np.testing.assert_allclose(qdd, 0.0, atol=1e-6)
+
+
+def test_heel_strike_without_lift_off_comes_to_rest():
+    """A heel strike with the hip moving back: the impact map would drive the trailing foot
+    into the slope. With double support the walker stops on both feet and stays there
+    whatever the torque; without it, it goes on."""
+    g = DOUBLE.gamma
+    pre = np.array([0.2 + g, g - 0.2, -0.4, 1.4])  # on the guard, swing foot 0.4 rad ahead
+    assert swing_foot_lift_rate(impact_map(pre, DOUBLE), DOUBLE) < 0
+    res = simulate(pre, 0.1, 0.0, DOUBLE)
+    assert [i.kind for i in res.impacts] == ["heel"]
+    np.testing.assert_array_equal(res.state, [g - 0.2, 0.2 + g, 0.0, 0.0])
+    assert at_rest(res.state, DOUBLE) and not at_rest(res.state, CompassGaitParams())
+    for u in (20.0, -20.0):
+        np.testing.assert_array_equal(simulate(res.state, 1.0, u, DOUBLE).state, res.state)
+    plain = simulate(pre, 0.1, 0.0, CompassGaitParams())
+    assert len(plain.impacts) == 1 and np.all(plain.state[2:] != 0.0)
+    # in the environment: it stands, no fall, no distance, ``at_rest`` in the info
+    env = CompassGaitEnv(DOUBLE, coordinates="stance_swing")
+    env.reset(options={"state": res.state})
+    for u in (20.0, -20.0, 0.0):
+        obs, reward, term, trunc, info = env.step(np.array([u]))
+        np.testing.assert_array_equal(obs, res.state)
+        assert not term and reward == 0.0 and info["at_rest"] and info["fall"] == ""
+
+
+def test_a_walker_rolling_back_lands_on_its_rear_foot():
+    """The swing foot behind and above the slope, coming down while the hip rolls back: with
+    double support it strikes the slope (a plastic collision, no push-off, the legs swap
+    roles, the new stance foot behind); without it, or with the hip moving forward (a
+    scuff), it passes through."""
+    y0 = np.array([-0.2, 0.25, -1.0, -2.0])  # guard -0.085 and rising: the foot comes down
+    assert swing_foot_clearance(y0, DOUBLE) > 0
+    pushed = CompassGaitParams(double_support=True, toe_off_impulse=5.0)
+    for p in (DOUBLE, pushed):
+        res = simulate(y0, 0.1, 0.0, p, max_impacts=1)
+        imp = res.impacts[0]
+        assert imp.kind == "rear" and imp.step_length < 0 and imp.pre[2] < 0
+        assert abs(heel_strike_guard(imp.pre, p)) < 1e-9
+        np.testing.assert_allclose(imp.post, impact_map(imp.pre, DOUBLE), atol=1e-12)
+    assert simulate(y0, 0.1, 0.0, CompassGaitParams()).impacts == []
+    scuff = np.array([-0.2, 0.25, 0.5, -2.0])
+    assert simulate(scuff, 0.05, 0.0, DOUBLE).impacts == []
+
+
+def test_double_support_keeps_the_walks(fixed_point):
+    """A walk never rolls back: the passive gait is the same with and without double support."""
+    p = CompassGaitParams(gamma=PASSIVE_GAMMA, double_support=True)
+    a = simulate(fixed_point.state, 3.0, 0.0, PASSIVE)
+    b = simulate(fixed_point.state, 3.0, 0.0, p)
+    assert len(a.impacts) == len(b.impacts) >= 3
+    assert all(i.kind == "heel" for i in b.impacts)
+    np.testing.assert_array_equal(a.state, b.state)
+    with pytest.raises(ValueError, match="rest_speed"):
+        CompassGaitParams(rest_speed=-1.0)
+    with pytest.raises(ValueError, match="double_support"):
+        CompassGaitParams(double_support=1)  # type: ignore[arg-type]
 
 
 # -- the passive gait -----------------------------------------------------------------------

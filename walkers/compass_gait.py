@@ -43,7 +43,9 @@ __all__ = [
     "FlowResult",
     "Impact",
     "angular_momentum",
+    "at_rest",
     "collect_rollout",
+    "double_support_forces",
     "find_passive_fixed_point",
     "heel_strike_guard",
     "hip_kinematics",
@@ -59,6 +61,7 @@ __all__ = [
     "stance_swing_to_left_right",
     "swing_dynamics",
     "swing_foot_clearance",
+    "swing_foot_lift_rate",
     "swing_foot_position",
     "toe_off_impact_map",
     "walker_geometry",
@@ -99,6 +102,20 @@ class CompassGaitParams:
             actuated compass gait of Byl and Tedrake, ICRA 2008, the reference the paper
             gives for the walker's dynamics and contact model). 0, the default, is the
             plain hip-actuated walker.
+        double_support: if True, the walker can come to rest on both feet. At a heel
+            strike whose trailing foot :func:`impact_map` would move into the slope, that
+            foot takes an impulse too and the walker stops on both feet (without it the
+            foot passes through the slope). A swing foot that comes down *behind* the
+            stance foot while the hip rolls back strikes the slope (a plastic collision,
+            no push-off; the walker rolls on back over it, or stops on both feet when the
+            front foot would lift slower than ``rest_speed``). A swing foot behind the
+            stance foot while the hip moves forward is a scuff, ignored as without it. A
+            rest lasts: with friction holding the feet, the hip torque cannot lift either
+            foot (the feet's normal forces do not depend on it,
+            :func:`double_support_forces`). False, the default, is the paper's model.
+        rest_speed: with ``double_support``, the slowest lift-off (m/s, along the slope
+            normal) of the front foot after a rear-foot strike; a slower one is a rest
+            (it ends the rocking between the feet that follows).
     """
 
     gamma: float = -math.pi / 180.0
@@ -113,13 +130,23 @@ class CompassGaitParams:
     min_hip_height: float = 0.7
     max_leg_angle: float = math.pi / 2.0
     toe_off_impulse: float = 0.0
+    double_support: bool = False
+    rest_speed: float = 0.05
 
     def __post_init__(self) -> None:
         numbers = ("gamma", "l", "a", "b", "m", "m_h", "g", "max_torque", "alpha_min")
-        for name in (*numbers, "toe_off_impulse"):
+        for name in (*numbers, "toe_off_impulse", "rest_speed"):
             value = getattr(self, name)
             if not isinstance(value, (int, float)) or not math.isfinite(value):
                 raise ValueError(f"CompassGaitParams.{name} must be a finite number, got {value!r}")
+        if not isinstance(self.double_support, bool):
+            raise ValueError(
+                f"CompassGaitParams.double_support must be a bool, got {self.double_support!r}"
+            )
+        if self.rest_speed < 0:
+            raise ValueError(
+                f"CompassGaitParams.rest_speed must be non-negative, got {self.rest_speed}"
+            )
         if self.toe_off_impulse < 0:
             raise ValueError(
                 f"CompassGaitParams.toe_off_impulse must be non-negative, got {self.toe_off_impulse}"
@@ -291,6 +318,7 @@ def _guard_events(params: CompassGaitParams) -> tuple[Callable[..., float], Call
 
 
 _GUARD_ZERO = 1e-12
+_REST_GUARD = 1e-9
 
 
 def _is_strike(y: np.ndarray, params: CompassGaitParams) -> bool:
@@ -323,6 +351,11 @@ def impact_map(state: Any, params: CompassGaitParams) -> np.ndarray:
     """
     if params.toe_off_impulse > 0:
         return toe_off_impact_map(state, params)
+    return _plastic_impact(state, params)
+
+
+def _plastic_impact(state: Any, params: CompassGaitParams) -> np.ndarray:
+    """:func:`impact_map` without a push-off (also a rear foot's strike in double support)."""
     y = _as_state(state)
     p = params
     th_st, th_sw, d_st, d_sw = y[..., 0], y[..., 1], y[..., 2], y[..., 3]
@@ -408,6 +441,110 @@ def toe_off_impact_map(
     sol = np.linalg.solve(A, b[..., None])[..., 0]
     # 4. The leading leg is the new stance leg; angular velocities are those of the legs.
     return np.stack(np.broadcast_arrays(th_sw, th_st, sol[..., 3], sol[..., 2]), axis=-1)
+
+
+def swing_foot_lift_rate(state: Any, params: CompassGaitParams) -> np.ndarray:
+    """Rate of :func:`swing_foot_clearance`: the swing foot's speed off the slope (m/s).
+
+    ``-l sin(th_st - gamma) dth_st + l sin(th_sw - gamma) dth_sw``; right after a heel
+    strike it is the trailing foot's lift-off speed (negative: it would go into the ground).
+
+    Args:
+        state: `... x 4` stance/swing state.
+        params: walker parameters.
+
+    Returns:
+        `...` speed along the slope's upward normal (m/s).
+    """
+    y = _as_state(state)
+    g, l = params.gamma, params.l
+    return -l * np.sin(y[..., 0] - g) * y[..., 2] + l * np.sin(y[..., 1] - g) * y[..., 3]
+
+
+def double_support_forces(
+    state: Any, u: Any, params: CompassGaitParams
+) -> tuple[np.ndarray, np.ndarray]:
+    """Ground forces on the two feet of a walker at rest on both of them.
+
+    Both feet pinned and the walker still, the hip torque ``u`` (``+u`` on the swing leg)
+    and gravity are carried by the feet: the swing-phase equation with a force ``F`` on the
+    swing foot, ``M qdd + bias(q, 0) = B u + J^T F`` with ``qdd = 0`` and ``J`` the swing
+    foot's `2 x 2` Jacobian, gives ``F = J^-T (G(q) - B u)``; the stance foot carries the
+    rest of the weight, ``F_st = (m_h + 2 m) g e_y - F``. Friction is assumed to hold the
+    feet. The normal components do not depend on ``u``: the hip torque is internal, and
+    the friction forces act along the slope through both feet, so the walker's moment
+    balance about a foot fixes the other foot's normal force by gravity alone. Both are
+    positive while the centre of mass lies between the feet: a rest lasts.
+
+    Args:
+        state: `... x 4` stance/swing state (the velocities are not used).
+        u: `...` (or scalar) hip torque.
+        params: walker parameters.
+
+    Returns:
+        ``(swing, stance)``: `... x 2` forces on the swing and the stance foot in the slope
+        frame ``[along, normal]`` (N).
+    """
+    y = _as_state(state)
+    u = np.asarray(u, dtype=np.float64)
+    p = params
+    th_st, th_sw = y[..., 0], y[..., 1]
+    # 1. J^T F = G(q) - B u, with G the gravity terms of swing_dynamics' bias at rest.
+    g1 = (p.m_h * p.l + p.m * (p.a + p.l)) * p.g
+    r1 = -g1 * np.sin(th_st) + u
+    r2 = p.m * p.b * p.g * np.sin(th_sw) - u
+    # 2. J = l [[cos th_st, -cos th_sw], [-sin th_st, sin th_sw]] (rows x, y); solve J^T F = r.
+    j11, j12 = p.l * np.cos(th_st), -p.l * np.cos(th_sw)
+    j21, j22 = -p.l * np.sin(th_st), p.l * np.sin(th_sw)
+    det = j11 * j22 - j12 * j21  # = l^2 sin(th_sw - th_st)
+    fx = (j22 * r1 - j21 * r2) / det
+    fy = (j11 * r2 - j12 * r1) / det
+    # 3. The stance foot carries the rest; both into the slope frame.
+    weight = (p.m_h + 2.0 * p.m) * p.g
+    sx, sy = -fx, weight - fy
+    cg, sg = math.cos(p.gamma), math.sin(p.gamma)
+
+    def slope(x: np.ndarray, z: np.ndarray) -> np.ndarray:
+        return np.stack(np.broadcast_arrays(cg * x - sg * z, sg * x + cg * z), axis=-1)
+
+    return slope(fx, fy), slope(sx, sy)
+
+
+def _lands_on_both_feet(post: np.ndarray, kind: str, params: CompassGaitParams) -> bool:
+    """Whether an impact ends at rest on both feet (``params.double_support``).
+
+    The foot left behind lifts off if :func:`impact_map` moves it off the slope; if it
+    would move into the slope it takes an impulse too, and with both feet pinned the
+    walker stops. After a rear-foot strike a lift-off slower than ``params.rest_speed``
+    is a rest as well: a rocking between the feet loses speed at every strike, in ever
+    shorter swings, and is cut off there rather than followed to the end.
+    """
+    v = float(swing_foot_lift_rate(post, params))
+    return v < (params.rest_speed if kind == "rear" else 0.0)
+
+
+def at_rest(state: Any, params: CompassGaitParams) -> bool:
+    """Whether a state is a rest in double support (with ``params.double_support``).
+
+    Both leg rates exactly zero, both feet on the slope (``|guard| <= 1e-9``) and apart by
+    more than ``alpha_min``: what an impact without lift-off leaves.
+
+    Args:
+        state: `4` stance/swing state.
+        params: walker parameters.
+
+    Returns:
+        True at such a rest.
+    """
+    y = _as_state(state).reshape(4)
+    guard = 2.0 * params.gamma - y[0] - y[1]
+    return bool(
+        params.double_support
+        and y[2] == 0.0
+        and y[3] == 0.0
+        and abs(guard) <= _REST_GUARD
+        and abs(y[1] - y[0]) > params.alpha_min
+    )
 
 
 def point_mass_kinematics(state: Any, params: CompassGaitParams) -> tuple[np.ndarray, np.ndarray]:
@@ -627,12 +764,16 @@ class Impact:
         pre: `4` stance/swing state just before the strike.
         post: `4` stance/swing state just after it (new roles).
         step_length: distance along the slope from the old to the new stance foot (m).
+        kind: ``"heel"``, a heel strike of the swing foot ahead; with
+            ``params.double_support`` also ``"rear"``, the swing foot striking behind the
+            stance foot (a walker rolling back).
     """
 
     t: float
     pre: np.ndarray
     post: np.ndarray
     step_length: float
+    kind: str = "heel"
 
 
 @dataclass(frozen=True)
@@ -675,7 +816,10 @@ def simulate(
     or within ``alpha_min`` of the stance foot) are ignored, the foot is assumed to clear the
     ground, and the next strike needs the guard to become positive again first. Whether the
     walker is "armed" follows from the state (the sign of the guard), so no hidden flag is
-    carried between calls.
+    carried between calls. With ``params.double_support`` an impact may end at rest on
+    both feet, and a rest lasts to the end of the interval; a swing foot behind the stance
+    foot that comes down on the slope while the hip rolls back strikes it too
+    (:class:`CompassGaitParams`).
 
     Args:
         state: `4` stance/swing state at ``t0``.
@@ -708,11 +852,13 @@ def simulate(
     u = float(u)
     impacts: list[Impact] = []
 
-    def strike(t_s: float, pre: np.ndarray) -> np.ndarray:
+    def strike(t_s: float, pre: np.ndarray, kind: str = "heel") -> np.ndarray:
         g = params.gamma
         step = params.l * (math.sin(pre[0] - g) - math.sin(pre[1] - g))
-        post = impact_map(pre, params)
-        impacts.append(Impact(t=t_s, pre=pre, post=post, step_length=step))
+        post = impact_map(pre, params) if kind == "heel" else _plastic_impact(pre, params)
+        if params.double_support and _lands_on_both_feet(post, kind, params):
+            post = np.array([post[0], post[1], 0.0, 0.0])  # it lands on both feet: a rest
+        impacts.append(Impact(t=t_s, pre=pre, post=post, step_length=step, kind=kind))
         return post
 
     # 1. A state exactly on the guard, moving down with the swing foot ahead, strikes now.
@@ -726,6 +872,11 @@ def simulate(
     #    crossing with the swing foot ahead is a heel strike (impact map, then restart); any
     #    other downward crossing is ignored until the guard has become positive again.
     while t < t_end:
+        if detect_impacts and at_rest(y, params):
+            # 2a. At rest on both feet it stays: the hip torque cannot lift a foot (the feet's
+            #     normal forces do not depend on it, double_support_forces).
+            t = t_end
+            break
         events = ([down] if armed else [up]) if detect_impacts else None
         sol = solve_ivp(
             rhs, (t, t_end), y, method="DOP853", events=events, args=(u,), rtol=rtol, atol=atol
@@ -740,6 +891,16 @@ def simulate(
         y = sol.y_events[0][0].copy()
         if not armed:
             armed = True
+            # 2b. In double support, a swing foot behind that comes down on the slope (the
+            #     guard rises through zero) while the hip rolls back strikes it; with the
+            #     hip moving forward it is a scuff, ignored.
+            if params.double_support and y[1] - y[0] > params.alpha_min and y[2] < 0.0:
+                y = strike(t, y, "rear")
+                if not torque_follows_swing:
+                    u = -u
+                armed = _armed(y, params)
+                if max_impacts is not None and len(impacts) >= max_impacts:
+                    return FlowResult(state=y, t=t, impacts=impacts, completed=t >= t_end)
             continue
         if not _is_strike(y, params):
             armed = False
@@ -914,14 +1075,16 @@ class CompassGaitEnv(gymnasium.Env):
     Reward: the hip's displacement along the slope during the period (m), so the return is
     the distance walked (uphill for ``gamma < 0``). PILCO uses its own cost on the state.
 
-    Info: ``stance`` ("left"/"right"), ``time`` (s), ``steps`` (heel strikes since reset),
-    ``impacts`` (heel strikes in this period), ``distance`` (hip displacement along the slope
-    since reset, m), ``hip_position``/``hip_velocity`` (`2`, world x forward / y up, origin at
-    the stance foot at reset), ``hip_position_slope``/``hip_velocity_slope`` (`2`, along /
-    normal to the slope), ``hip_height`` (above the slope, m), ``stance_foot`` (`2` world
-    position), ``stance_foot_s`` (its position along the slope), ``state_stance_swing`` (`4`),
-    ``state_left_right`` (`4`), ``fall`` ("" or the reason: "hip_height", "leg_angle",
-    "impacts").
+    Info: ``stance`` ("left"/"right"), ``time`` (s), ``steps`` (heel strikes since reset,
+    of the swing foot ahead), ``impacts`` (contacts in this period: heel strikes and, with
+    ``params.double_support``, rear-foot strikes), ``distance`` (hip displacement along
+    the slope since reset, m), ``hip_position``/``hip_velocity`` (`2`, world x forward / y
+    up, origin at the stance foot at reset), ``hip_position_slope``/``hip_velocity_slope``
+    (`2`, along / normal to the slope), ``hip_height`` (above the slope, m),
+    ``stance_foot`` (`2` world position), ``stance_foot_s`` (its position along the slope),
+    ``state_stance_swing`` (`4`), ``state_left_right`` (`4`), ``fall`` ("" or the reason:
+    "hip_height", "leg_angle", "impacts"), ``at_rest`` (at rest on both feet, only with
+    ``params.double_support``).
 
     Reset: ``reset(seed=..., options={"state": x, "stance": "left"})`` places the walker at
     ``x`` (in the env's coordinates) with the given stance leg; without a state it samples
@@ -1063,6 +1226,7 @@ class CompassGaitEnv(gymnasium.Env):
             "state_stance_swing": self._y.copy(),
             "state_left_right": stance_swing_to_left_right(self._y, self._stance),
             "fall": self._fall,
+            "at_rest": at_rest(self._y, p),
         }
 
     def _parse_action(self, action: Any) -> float:
@@ -1153,7 +1317,7 @@ class CompassGaitEnv(gymnasium.Env):
             self._stance = "right" if self._stance == "left" else "left"
         self._y = res.state
         self._time = res.t
-        self._steps += len(res.impacts)
+        self._steps += sum(imp.kind == "heel" for imp in res.impacts)
         self._last_impacts = len(res.impacts)
         self._elapsed += 1
         # 3. Fall test on the final state.
