@@ -434,6 +434,28 @@ def test_env_of_config():
     assert np.allclose(obs, cg.INITIAL_MEAN, atol=0.05)
 
 
+def test_double_support_setting_reaches_the_walker_and_the_test():
+    """``double_support=True`` gives the walker its rests; the success test counts the
+    starts that end standing. A constant torque of -5 N m on the swing leg stops every
+    start within 10 s with it, and makes every start fall without it."""
+    cfg = CompassGaitConfig.from_preset("walk", test_starts=3, double_support=True)
+    assert make_env(cfg).unwrapped.params.double_support
+    assert not make_env(CompassGaitConfig.from_preset("walk")).unwrapped.params.double_support
+    stopped = evaluate_policy(None, cfg, swing_torque=lambda y: -5.0)
+    assert stopped["rests"] == 3 and stopped["at_rest"] == [True] * 3
+    heights = np.array(stopped["final_hip_height"])
+    assert stopped["stands"] == int(np.sum(heights >= cfg.stand_height))
+    tall = evaluate_policy(
+        None, dataclasses.replace(cfg, stand_height=0.5), swing_torque=lambda y: -5.0
+    )
+    assert tall["stands"] == 3 and np.all(heights < 1.0)
+    assert not any(stopped["fell"]) and stopped["final_hip_velocity"] == [0.0] * 3
+    plain = evaluate_policy(
+        None, dataclasses.replace(cfg, double_support=False), swing_torque=lambda y: -5.0
+    )
+    assert plain["rests"] == 0 and all(plain["fell"])
+
+
 # -- runs -----------------------------------------------------------------------------------
 
 

@@ -322,6 +322,11 @@ class CompassGaitConfig:
             leg; ``walkers.compass_gait.CompassGaitParams.toe_off_impulse``): 0, the
             default, is the hip-actuated walker; Byl and Tedrake's walker, the paper's
             reference for the dynamics, also pushes off.
+        double_support: the walker can come to rest on both feet
+            (``walkers.compass_gait.CompassGaitParams.double_support``): a heel strike
+            whose trailing foot does not lift off ends standing, and a walker rolling back
+            lands on its rear foot instead of falling through the slope. False, the
+            default, is the paper's walker; Fig. 4's stop needs it (docs, *Fig. 4*).
         guard_feature: the GP also sees the heel-strike guard at the end of the
             control period, ``g = 2 gamma - th_st - th_sw - dt (dth_st + dth_sw)``
             (in left/right coordinates the same with ``q_l, q_r``: the sum of the two
@@ -351,6 +356,9 @@ class CompassGaitConfig:
         test_seed: seed of the first test start (``test_seed + i`` for the i-th).
         success_steps: heel strikes a successful walk needs.
         success_distance: distance up the slope a successful walk needs (m).
+        stand_height: the hip height (m above the slope) a rest on both feet must keep to
+            count as standing upright (Fig. 4's stop; 0.95 m: legs within about 0.3 rad of
+            the vertical), so that a rest in a wide split does not.
         success_min: successful starts a successful controller needs.
         stop_when_solved: stop iterating at the first success.
         max_data_seconds: stop iterating once the data (random rollouts and trials)
@@ -422,6 +430,7 @@ class CompassGaitConfig:
     fit_max_iter: int = 60
     max_leg_angle: float = math.pi / 2
     toe_off_impulse: float = 0.0
+    double_support: bool = False
     guard_feature: bool = False
     strike_input: bool = False
     phases: str = ""
@@ -431,6 +440,7 @@ class CompassGaitConfig:
     test_seed: int = 10_000
     success_steps: int = 10
     success_distance: float = 3.0
+    stand_height: float = 0.95
     success_min: int = 9
     stop_when_solved: bool = True
     max_data_seconds: float = 0.0
@@ -518,6 +528,7 @@ class CompassGaitConfig:
             "stance_width",
             "test_seconds",
             "max_leg_angle",
+            "stand_height",
         ):
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
@@ -1028,7 +1039,9 @@ def make_env(config: CompassGaitConfig, **kwargs: Any):
     from walkers.compass_gait import CompassGaitEnv, CompassGaitParams
 
     params = CompassGaitParams(
-        max_leg_angle=float(config.max_leg_angle), toe_off_impulse=float(config.toe_off_impulse)
+        max_leg_angle=float(config.max_leg_angle),
+        toe_off_impulse=float(config.toe_off_impulse),
+        double_support=bool(config.double_support),
     )
     wrap = config.coordinates == "left_right" and config.torque_follows_swing
     env = CompassGaitEnv(
@@ -1428,7 +1441,8 @@ def walk(
         ``states_stance_swing``, ``stance``, ``stance_foot``, ``stance_foot_s``, ``steps``,
         ``actions``, ``rewards``) plus ``distance`` (m up the slope), ``num_steps`` (heel
         strikes), ``fell``, ``fall`` (reason), ``final_hip_velocity`` (m/s along the
-        slope) and ``time`` (s walked).
+        slope), ``final_hip_height`` (m above the slope), ``time`` (s walked) and
+        ``at_rest`` (at rest on both feet at the end, with ``double_support``).
     """
     from walkers.compass_gait import collect_rollout
 
@@ -1450,6 +1464,8 @@ def walk(
         "fell": bool(info["fall"]),
         "final_hip_velocity": float(info["hip_velocity_slope"][0]),
         "time": float(info["time"]),
+        "at_rest": bool(info["at_rest"]),
+        "final_hip_height": float(info["hip_height"]),
     }
 
 
@@ -1518,7 +1534,10 @@ def evaluate_policy(
 
     Returns:
         A dict with per-start lists ``distance``, ``steps``, ``fell``, ``fall``,
-        ``final_hip_velocity``, ``success``, the counts ``successes`` and ``solved``,
+        ``final_hip_velocity``, ``final_hip_height``, ``at_rest``, ``success``, the
+        counts ``successes``, ``rests`` (starts that end at rest on both feet),
+        ``stands`` (those rests with the hip at least ``stand_height`` high: standing
+        upright) and ``solved``,
         ``success_interval`` (the 95% Wilson interval of the success rate: ten starts
         say little, 7 of 10 gives 0.40-0.89), and ``trajectory_cost``: the mean over
         the starts of the cost per time step over the learning horizon (a Monte Carlo
@@ -1529,7 +1548,17 @@ def evaluate_policy(
     cost = make_cost(cfg, env.params.l) if cost is None else cost
     out: dict[str, list[Any]] = {
         k: []
-        for k in ("distance", "steps", "fell", "fall", "final_hip_velocity", "success", "cost")
+        for k in (
+            "distance",
+            "steps",
+            "fell",
+            "fall",
+            "final_hip_velocity",
+            "final_hip_height",
+            "at_rest",
+            "success",
+            "cost",
+        )
     }
     for i in range(cfg.test_starts):
         w = walk(env, policy, cfg.test_seconds, seed=cfg.test_seed + i, swing_torque=swing_torque)
@@ -1539,6 +1568,8 @@ def evaluate_policy(
         out["fell"].append(w["fell"])
         out["fall"].append(w["fall"])
         out["final_hip_velocity"].append(w["final_hip_velocity"])
+        out["final_hip_height"].append(w["final_hip_height"])
+        out["at_rest"].append(w["at_rest"])
         out["success"].append(bool(ok))
         out["cost"].append(trajectory_cost(cost, w["states"], cfg.horizon))
     env.close()
@@ -1546,6 +1577,13 @@ def evaluate_policy(
     return {
         **out,
         "successes": n_ok,
+        "rests": int(sum(out["at_rest"])),
+        "stands": int(
+            sum(
+                r and h >= cfg.stand_height
+                for r, h in zip(out["at_rest"], out["final_hip_height"], strict=True)
+            )
+        ),
         "solved": n_ok >= cfg.success_min,
         "success_interval": list(success_interval(n_ok, cfg.test_starts)),
         "trajectory_cost": float(np.mean(out["cost"])),
@@ -1774,7 +1812,7 @@ def run(config: CompassGaitConfig) -> ExperimentResult | StudyResult:
         record["test_mean_return"] = float(np.mean(test["distance"]))
         logger.info(
             "iteration %d: %.1f s of data; test: %d/%d successes, distance %.2f m (mean), "
-            "%.1f steps (mean), cost %.3f",
+            "%.1f steps (mean), cost %.3f%s",
             record["iteration"],
             record["data_seconds_after"],
             test["successes"],
@@ -1782,6 +1820,7 @@ def run(config: CompassGaitConfig) -> ExperimentResult | StudyResult:
             float(np.mean(test["distance"])),
             float(np.mean(test["steps"])),
             test["trajectory_cost"],
+            f"; {test['rests']} at rest ({test['stands']} upright)" if cfg.double_support else "",
         )
         if rec is not None:
             _log_walker(rec, lrn, record["iteration"], cfg)
@@ -1841,6 +1880,7 @@ def _summarize(cfg, learner, initial, curve, final_walk, seconds) -> ExperimentR
             "fall": final_walk["fall"],
             "final_hip_velocity": final_walk["final_hip_velocity"],
             "time": final_walk["time"],
+            "at_rest": final_walk["at_rest"],
         },
         "crashed": [bool(r["crashed"]) for r in records],
         "policy_parameters": int(learner.policy.num_parameters),
