@@ -325,8 +325,9 @@ class CompassGaitConfig:
         double_support: the walker can come to rest on both feet
             (``walkers.compass_gait.CompassGaitParams.double_support``): a heel strike
             whose trailing foot does not lift off ends standing, and a walker rolling back
-            lands on its rear foot instead of falling through the slope. False, the
-            default, is the paper's walker; Fig. 4's stop needs it (docs, *Fig. 4*).
+            lands on its rear foot instead of that foot passing through the slope. False, the
+            default, is the paper's walker; Fig. 4's stop needs it
+            (docs/compass_gait_experiment.md, *Fig. 4 on a walker that can stop*).
         guard_feature: the GP also sees the heel-strike guard at the end of the
             control period, ``g = 2 gamma - th_st - th_sw - dt (dth_st + dth_sw)``
             (in left/right coordinates the same with ``q_l, q_r``: the sum of the two
