@@ -489,10 +489,11 @@ def double_support_forces(
     u = np.asarray(u, dtype=np.float64)
     p = params
     th_st, th_sw = y[..., 0], y[..., 1]
-    # 1. J^T F = G(q) - B u, with G the gravity terms of swing_dynamics' bias at rest.
-    g1 = (p.m_h * p.l + p.m * (p.a + p.l)) * p.g
-    r1 = -g1 * np.sin(th_st) + u
-    r2 = p.m * p.b * p.g * np.sin(th_sw) - u
+    # 1. J^T F = G(q) - B u = -M(q) qdd_0, qdd_0 the swing phase's accelerations at rest.
+    still = np.stack(np.broadcast_arrays(th_st, th_sw, 0.0 * th_st, 0.0 * th_st), axis=-1)
+    r1, r2 = np.moveaxis(
+        -(mass_matrix(still, p) @ swing_dynamics(still, u, p)[..., 2:, None])[..., 0], -1, 0
+    )
     # 2. J = l [[cos th_st, -cos th_sw], [-sin th_st, sin th_sw]] (rows x, y); solve J^T F = r.
     j11, j12 = p.l * np.cos(th_st), -p.l * np.cos(th_sw)
     j21, j22 = -p.l * np.sin(th_st), p.l * np.sin(th_sw)
@@ -890,23 +891,20 @@ def simulate(
         t = float(sol.t_events[0][0])
         y = sol.y_events[0][0].copy()
         if not armed:
+            # 2b. An upward crossing re-arms. In double support it is also a strike when a
+            #     swing foot behind comes down on the slope while the hip rolls back (with
+            #     the hip moving forward it is a scuff, ignored).
             armed = True
-            # 2b. In double support, a swing foot behind that comes down on the slope (the
-            #     guard rises through zero) while the hip rolls back strikes it; with the
-            #     hip moving forward it is a scuff, ignored.
-            if params.double_support and y[1] - y[0] > params.alpha_min and y[2] < 0.0:
-                y = strike(t, y, "rear")
-                if not torque_follows_swing:
-                    u = -u
-                armed = _armed(y, params)
-                if max_impacts is not None and len(impacts) >= max_impacts:
-                    return FlowResult(state=y, t=t, impacts=impacts, completed=t >= t_end)
-            continue
-        if not _is_strike(y, params):
+            if not (params.double_support and y[1] - y[0] > params.alpha_min and y[2] < 0.0):
+                continue
+            kind = "rear"
+        elif _is_strike(y, params):
+            kind = "heel"
+        else:
             armed = False
             continue
-        # 3. A heel strike: map the state and swap the roles of the legs.
-        y = strike(t, y)
+        # 3. A strike: map the state and swap the roles of the legs.
+        y = strike(t, y, kind)
         if not torque_follows_swing:
             u = -u
         armed = _armed(y, params)
