@@ -101,6 +101,41 @@ def test_compass_gait_study_flags_reach_the_config(capsys):
     assert "has no field 'branch'" in capsys.readouterr().err
 
 
+def test_summary_line_of_a_run_and_of_a_study(capsys):
+    """The last line names a run's result, or a study's success rate and medians."""
+    summaries = {
+        "run": {"task": "toy", "solved": True, "solved_at_seconds": 7.5, "iterations": 3,
+                "data_seconds": 9.0},
+        "study": {"task": "toy-study", "success_rate": 0.5, "median_solved_model_seconds": None,
+                  "median_seconds_at_success": 12.0, "iterations": 4, "data_seconds": 30.0},
+    }  # fmt: skip
+
+    class Result:
+        def __init__(self, summary):
+            self.summary = summary
+
+    for name, summary in summaries.items():
+        cli.register("toy", Toy, lambda config, s=summary: Result(s))
+        try:
+            assert cli.main(["toy", "--no-progress"]) == 0
+        finally:
+            cli.EXPERIMENTS.pop("toy")
+        line = capsys.readouterr().out.strip().splitlines()[-1]
+        assert line == " ".join(f"{k}={v}" for k, v in summary.items()), name
+
+
+def test_module_entry_point_is_the_command_line(capsys):
+    """``python -m torchpilco.experiments.compass_gait`` takes ``torchpilco compass-gait``'s flags."""
+    from torchpilco.experiments import compass_gait
+
+    assert compass_gait.main(["--preset", "walk", "--seeds", "0-3", "--show-config"]) == 0
+    out = capsys.readouterr().out
+    assert "toe_off_impulse=5.0" in out and "seeds='0-3'" in out
+    with pytest.raises(SystemExit) as err:
+        compass_gait.main(["--preset", "run"])
+    assert err.value.code == 2
+
+
 def test_preset_flag_sets_the_fields_under_set_and_the_flags(capsys):
     """``--preset walk`` applies compass-gait's ``PRESETS["walk"]``; ``--set`` and the named
     flags override it; an unknown preset, or one for an experiment without presets, is named."""

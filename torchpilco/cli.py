@@ -341,7 +341,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     result = run(config)
     summary = getattr(result, "summary", None)
     if summary:
-        keys = ("task", "solved", "solved_at_seconds", "iterations", "data_seconds")
+        keys: tuple[str, ...] = (
+            "task",
+            "solved",
+            "solved_at_seconds",
+            "iterations",
+            "data_seconds",
+        )
+        if "success_rate" in summary:  # a study over seeds
+            keys = ("task", "success_rate", "median_solved_model_seconds", "median_seconds_at_success", "iterations", "data_seconds")  # fmt: skip
         print(" ".join(f"{k}={summary.get(k)}" for k in keys if k in summary))
     return 0
 

@@ -91,6 +91,7 @@ import dataclasses
 import logging
 import math
 import os
+import sys
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -1999,7 +2000,6 @@ def run_study(
         "workers": workers,
         "solved": bool(at) and len(at) == len(seeds),
         "success_rate": len(at) / len(seeds),
-        "solved_at_seconds": float(np.median(at)) if at else math.nan,
         "median_seconds_at_success": float(np.median(at)) if at else math.nan,
         "max_seconds_at_success": float(np.max(at)) if at else math.nan,
         "median_solved_model_seconds": median_seconds_to_success(per_seed),
@@ -2053,58 +2053,19 @@ def _run_ray(jobs: list[dict[str, Any]], workers: int) -> list[dict[str, Any]]:
 # command-line glue
 # ----------------------------------------------------------------------------------------
 def main(argv: Sequence[str] | None = None) -> int:
-    """``python -m torchpilco.experiments.compass_gait [--seeds 0-9 --backend ray ...]``.
+    """``python -m torchpilco.experiments.compass_gait [flags]``: ``torchpilco compass-gait``.
 
-    The generic ``torchpilco compass-gait`` flags (``--seed``, ``--iterations``,
-    ``--out``, ``--propagator``, ``--recording``, ``--resume``, ``--set key=value``) plus
-    ``--seeds``, ``--backend`` and ``--workers`` for a study.
+    The same flags as the command line's (``--seed``, ``--seeds``, ``--preset``,
+    ``--set key=value``, ...; :mod:`torchpilco.cli`), which parses them.
 
     Returns:
         The exit status.
     """
-    import argparse
+    from torchpilco.cli import main as cli_main
 
-    from torchpilco.cli import build_config
-
-    p = argparse.ArgumentParser(prog="torchpilco compass-gait", description=__doc__.split("\n")[0])
-    p.add_argument("--seed", type=int)
-    p.add_argument("--seeds", help="a study: seeds as 0-9 or 0,3,5")
-    p.add_argument("--backend", choices=("local", "ray"))
-    p.add_argument("--workers", type=int)
-    p.add_argument("--iterations", type=int)
-    p.add_argument("--out")
-    p.add_argument("--recording")
-    p.add_argument("--propagator", choices=("moment_matching", "particles", "linearization"))
-    p.add_argument("--resume", action="store_true")
-    p.add_argument("--smoke", action="store_true")
-    p.add_argument("--no-progress", action="store_true")
-    p.add_argument("--preset", choices=sorted(CompassGaitConfig.PRESETS))
-    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
-    args = p.parse_args(argv)
-    overrides = dict(CompassGaitConfig.PRESETS[args.preset]) if args.preset else {}
-    overrides.update(kv.split("=", 1) for kv in args.overrides)
-    for key in ("seed", "seeds", "backend", "workers", "iterations", "out", "recording",
-                "propagator"):  # fmt: skip
-        value = getattr(args, key)
-        if value is not None:
-            overrides[key] = str(value)
-    for key, flag in (("resume", args.resume), ("smoke", args.smoke)):
-        if flag:
-            overrides[key] = "true"
-    if args.no_progress:
-        overrides["progress"] = "false"
-    config = build_config(CompassGaitConfig, overrides)
-    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s: %(message)s")
-    result = run(config)
-    s = result.summary
-    keys = ["task", "solved", "solved_at_seconds", "iterations", "data_seconds"]
-    if isinstance(result, StudyResult):
-        keys[2:3] = ["success_rate", "median_solved_model_seconds"]
-    print(" ".join(f"{k}={s.get(k)}" for k in keys))
-    return 0
+    args = sys.argv[1:] if argv is None else list(argv)
+    return cli_main(["compass-gait", *args])
 
 
 if __name__ == "__main__":  # pragma: no cover
-    import sys
-
     sys.exit(main())
