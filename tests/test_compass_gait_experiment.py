@@ -906,3 +906,24 @@ def test_the_walk_of_the_preset_walks(tmp_path):
     with torch.no_grad():
         test = evaluate_policy(cg._policy_fn(learner), cfg, learner.cost)
     assert test["successes"] >= 9, test["successes"]  # 10 on the machine that made it
+
+
+def test_learning_curve_of_several_groups(tmp_path):
+    """Fig. 5 with one mean curve per group (e.g. per propagator): the mean and standard
+    error over a group's seeds on the common grid, each seed held after its last point."""
+    a = {"data_seconds": [0.0, 2.0, 4.0], "cost": [0.9, 0.5, 0.3]}
+    b = {"data_seconds": [0.0, 3.0], "cost": [0.8, 0.6]}
+    grid, mean, se = cg._mean_curve([a, b])
+    assert grid.tolist() == [0.0, 2.0, 3.0, 4.0]
+    # a at 3 s interpolates to 0.4; b holds 0.6 after its last point, and at 2 s reads 2/3 of the way
+    b2 = 0.8 + (0.6 - 0.8) * 2 / 3
+    np.testing.assert_allclose(mean, [0.85, (0.5 + b2) / 2, 0.5, 0.45])
+    np.testing.assert_allclose(se, np.abs(np.array([0.1, 0.5 - b2, -0.2, -0.3])) / 2)
+    _, _, se1 = cg._mean_curve([a])
+    assert (se1 == 0).all()
+    path = cg.plot_learning_curve(
+        {"moment matching": [a, b], "linearisation": [b]}, str(tmp_path / "c.png")
+    )
+    assert os.path.getsize(path) > 0
+    with pytest.raises(ValueError, match="'particles' holds no curve"):
+        cg.plot_learning_curve({"particles": []}, str(tmp_path / "d.png"))

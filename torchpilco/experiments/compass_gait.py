@@ -93,7 +93,7 @@ import math
 import os
 import sys
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any, ClassVar
 
@@ -1604,14 +1604,35 @@ def _figure(width: float = 6.0, height: float = 4.0):
     return fig
 
 
-def plot_learning_curve(curves: Sequence[dict[str, Any]], path: str, title: str = "") -> str:
+def _mean_curve(curves: Sequence[dict[str, Any]]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(grid, mean, se)`` of the seeds' costs on a common grid of the seconds of data
+    (each seed's curve held constant after its last point); ``se`` is 0 for one seed."""
+    grid = np.unique(np.concatenate([np.asarray(c["data_seconds"]) for c in curves]))
+    vals = np.stack(
+        [
+            np.interp(grid, c["data_seconds"], c["cost"], right=c["cost"][-1])
+            if len(c["cost"]) > 1
+            else np.full(grid.shape, c["cost"][0])
+            for c in curves
+        ]
+    )
+    se = vals.std(0, ddof=1) / math.sqrt(len(curves)) if len(curves) > 1 else 0.0 * grid
+    return grid, vals.mean(0), se
+
+
+def plot_learning_curve(
+    curves: Sequence[dict[str, Any]] | Mapping[str, Sequence[dict[str, Any]]],
+    path: str,
+    title: str = "",
+) -> str:
     """Fig. 5: expected trajectory cost per time step against seconds of data.
 
     Args:
         curves: one dict per seed with ``data_seconds`` (`K`) and ``cost`` (`K`), the
             expected trajectory cost per time step of the policy learned from that much
             data (the first point, 0 s, is the random initial policy), and optionally
-            ``predicted`` (`K`).
+            ``predicted`` (`K`); or several such groups by name (label -> seeds' dicts,
+            e.g. one study per propagator), each drawn as its mean with its own colour.
         path: the PNG to write.
         title: the figure's title.
 
@@ -1622,6 +1643,21 @@ def plot_learning_curve(curves: Sequence[dict[str, Any]], path: str, title: str 
     """
     fig = _figure()
     ax = fig.add_subplot(1, 1, 1)
+    legend_at = "upper right"
+    if isinstance(curves, Mapping):
+        legend_at = "lower left"  # the groups' curves start high, at the random policy
+        for i, (label, group) in enumerate(curves.items()):
+            group = [c for c in group if len(c.get("data_seconds", [])) > 0]
+            if not group:
+                raise ValueError(f"the group {label!r} holds no curve")
+            grid, mean, se = _mean_curve(group)
+            color = f"C{i % 10}"
+            ax.fill_between(grid, mean - 2 * se, mean + 2 * se, color=color, alpha=0.2, lw=0)
+            n = len(group)
+            ax.plot(
+                grid, mean, "-", color=color, label=f"{label} ({n} seed{'s' * (n > 1)}, +-2 SE)"
+            )
+        curves = []
     curves = [c for c in curves if len(c.get("data_seconds", [])) > 0]
     if len(curves) == 1:
         c = curves[0]
@@ -1637,24 +1673,14 @@ def plot_learning_curve(curves: Sequence[dict[str, Any]], path: str, title: str 
                 label="predicted by the model",
             )
     elif curves:
-        grid = np.unique(np.concatenate([np.asarray(c["data_seconds"]) for c in curves]))
-        vals = np.stack(
-            [
-                np.interp(grid, c["data_seconds"], c["cost"], right=c["cost"][-1])
-                if len(c["cost"]) > 1
-                else np.full(grid.shape, c["cost"][0])
-                for c in curves
-            ]
-        )
-        mean = vals.mean(0)
-        se = vals.std(0, ddof=1) / math.sqrt(len(curves))
+        grid, mean, se = _mean_curve(curves)
         ax.fill_between(grid, mean - 2 * se, mean + 2 * se, color="C0", alpha=0.25, lw=0)
         ax.plot(grid, mean, "-", color="C0", label=f"mean of {len(curves)} seeds, +-2 SE")
     ax.set_xlabel("total experience (s of data)")
     ax.set_ylabel("expected trajectory cost per time step")
     ax.set_ylim(bottom=0.0)
     ax.grid(alpha=0.3)
-    ax.legend(loc="upper right")
+    ax.legend(loc=legend_at)
     if title:
         ax.set_title(title, fontsize=9)
     fig.tight_layout()
