@@ -280,6 +280,12 @@ def _list_experiments() -> str:
     return "\n".join(lines)
 
 
+#: the summary keys printed after a run, and after a study over seeds
+_RUN_KEYS = ("task", "solved", "solved_at_seconds", "iterations", "data_seconds")
+_STUDY_KEYS = ("task", "success_rate", "median_solved_model_seconds", "median_seconds_at_success",
+               "iterations", "data_seconds")  # fmt: skip
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``torchpilco`` command. Returns the exit status."""
     parser = _parser()
@@ -341,15 +347,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     result = run(config)
     summary = getattr(result, "summary", None)
     if summary:
-        keys: tuple[str, ...] = (
-            "task",
-            "solved",
-            "solved_at_seconds",
-            "iterations",
-            "data_seconds",
-        )
-        if "success_rate" in summary:  # a study over seeds
-            keys = ("task", "success_rate", "median_solved_model_seconds", "median_seconds_at_success", "iterations", "data_seconds")  # fmt: skip
+        keys = _STUDY_KEYS if "success_rate" in summary else _RUN_KEYS
         print(" ".join(f"{k}={summary.get(k)}" for k in keys if k in summary))
     return 0
 
