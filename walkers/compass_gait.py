@@ -537,13 +537,13 @@ def at_rest(state: Any, params: CompassGaitParams) -> bool:
     Returns:
         True at such a rest.
     """
+    if not params.double_support:  # simulate asks at every event: no work for the paper's walker
+        return False
     y = _as_state(state).reshape(4)
-    guard = 2.0 * params.gamma - y[0] - y[1]
     return bool(
-        params.double_support
-        and y[2] == 0.0
+        y[2] == 0.0
         and y[3] == 0.0
-        and abs(guard) <= _REST_GUARD
+        and abs(heel_strike_guard(y, params)) <= _REST_GUARD
         and abs(y[1] - y[0]) > params.alpha_min
     )
 

@@ -1620,6 +1620,13 @@ def _mean_curve(curves: Sequence[dict[str, Any]]) -> tuple[np.ndarray, np.ndarra
     return grid, vals.mean(0), se
 
 
+def _draw_mean(ax, curves: Sequence[dict[str, Any]], color: str, label: str, alpha: float) -> None:
+    """The seeds' mean curve with a band of twice its standard error (:func:`_mean_curve`)."""
+    grid, mean, se = _mean_curve(curves)
+    ax.fill_between(grid, mean - 2 * se, mean + 2 * se, color=color, alpha=alpha, lw=0)
+    ax.plot(grid, mean, "-", color=color, label=label)
+
+
 def plot_learning_curve(
     curves: Sequence[dict[str, Any]] | Mapping[str, Sequence[dict[str, Any]]],
     path: str,
@@ -1650,32 +1657,25 @@ def plot_learning_curve(
             group = [c for c in group if len(c.get("data_seconds", [])) > 0]
             if not group:
                 raise ValueError(f"the group {label!r} holds no curve")
-            grid, mean, se = _mean_curve(group)
-            color = f"C{i % 10}"
-            ax.fill_between(grid, mean - 2 * se, mean + 2 * se, color=color, alpha=0.2, lw=0)
             n = len(group)
-            ax.plot(
-                grid, mean, "-", color=color, label=f"{label} ({n} seed{'s' * (n > 1)}, +-2 SE)"
-            )
-        curves = []
-    curves = [c for c in curves if len(c.get("data_seconds", [])) > 0]
-    if len(curves) == 1:
-        c = curves[0]
-        ax.plot(c["data_seconds"], c["cost"], "o-", color="C0", label="true system (10 starts)")
-        if c.get("predicted") is not None:
-            ax.plot(
-                c["data_seconds"][1:]
-                if len(c["predicted"]) < len(c["cost"])
-                else c["data_seconds"],
-                c["predicted"],
-                "s--",
-                color="C1",
-                label="predicted by the model",
-            )
-    elif curves:
-        grid, mean, se = _mean_curve(curves)
-        ax.fill_between(grid, mean - 2 * se, mean + 2 * se, color="C0", alpha=0.25, lw=0)
-        ax.plot(grid, mean, "-", color="C0", label=f"mean of {len(curves)} seeds, +-2 SE")
+            _draw_mean(ax, group, f"C{i % 10}", f"{label} ({n} seed{'s' * (n > 1)}, +-2 SE)", 0.2)
+    else:
+        curves = [c for c in curves if len(c.get("data_seconds", [])) > 0]
+        if len(curves) == 1:
+            c = curves[0]
+            ax.plot(c["data_seconds"], c["cost"], "o-", color="C0", label="true system (10 starts)")
+            if c.get("predicted") is not None:
+                ax.plot(
+                    c["data_seconds"][1:]
+                    if len(c["predicted"]) < len(c["cost"])
+                    else c["data_seconds"],
+                    c["predicted"],
+                    "s--",
+                    color="C1",
+                    label="predicted by the model",
+                )
+        elif curves:
+            _draw_mean(ax, curves, "C0", f"mean of {len(curves)} seeds, +-2 SE", 0.25)
     ax.set_xlabel("total experience (s of data)")
     ax.set_ylabel("expected trajectory cost per time step")
     ax.set_ylim(bottom=0.0)
