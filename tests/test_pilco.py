@@ -154,7 +154,10 @@ def test_random_restarts_start_from_the_policys_own_initialisation():
     policy = torch.nn.Linear(1, 1)
     env, x0 = Integrator(), tp.Gaussian(torch.zeros(1), torch.eye(1))
     cost = SaturatingCost(target=torch.tensor([1.0]), weight=torch.tensor([1.0]))
-    with pytest.raises(ValueError, match="restart_from='random' needs a policy with init_random"):
+    with pytest.raises(
+        ValueError,
+        match="restart_from='random' and fresh_policy_after need a policy with init_random",
+    ):
         PILCO(env, policy, cost, tp.MomentMatching(), 5, x0, PILCOConfig(restart_from="random"))
     with pytest.raises(ValueError, match="restart_from"):
         PILCOConfig(restart_from="anywhere").validate()
@@ -595,6 +598,79 @@ def test_warm_start_from_the_last_policy_by_default():
         torch.testing.assert_close(a, b)
     with pytest.raises(ValueError, match="warm_start"):
         make_learner(warm_start="best")
+
+
+def _expected_fresh(lasted: list[bool], K: int) -> list[bool]:
+    """``fresh_policy_after = K`` by hand: a fresh draw before iteration ``k`` when the
+    ``K`` trials before it all fell short and none of them but the first came from one."""
+    fresh: list[bool] = []
+    for k in range(len(lasted)):
+        since = 0  # falls in a row, back to (and including) the last fresh draw's trial
+        for j in range(k - 1, -1, -1):
+            if lasted[j]:
+                break
+            since += 1
+            if since >= K or fresh[j]:
+                break
+        fresh.append(since >= K)
+    return fresh
+
+
+def test_fresh_policy_after_trials_that_fall_short(tmp_path):
+    """``fresh_policy_after=K``: after ``K`` trials in a row since the policy's last random
+    draw that ended before the horizon, the next search starts from a new
+    ``init_random`` draw (not from the last policy); a resumed run counts the same."""
+    # trials end once the state passes 0.2, on the way to the target 1: they fall short
+    kw = dict(fresh_policy_after=2, **_QUICK)
+    learner = make_learner(env=Fence(0.2), **kw)
+    draws = []
+    init = learner.policy.init_random
+
+    def spy(generator=None):
+        init(generator)
+        draws.append([p.detach().clone() for p in learner.policy.parameters()])
+
+    learner.policy.init_random = spy
+    starts, ends = _track_starts(learner)
+    learner.learn(5, checkpoint_dir=tmp_path)
+    lasted = [r["trial_lasted"] for r in learner.records]
+    fresh = [r["fresh_policy"] for r in learner.records]
+    for r, ep in zip(learner.records, learner.episodes[1:], strict=True):
+        assert r["trial_lasted"] == (ep.num_steps >= r["horizon"])
+    assert fresh == _expected_fresh(lasted, 2)
+    assert any(fresh) and sum(fresh) == len(draws)
+    for k in [k for k, f in enumerate(fresh) if f]:
+        # the search of iteration k + 1 started from the draw, not from the last policy
+        assert learner.records[k]["warm_start_iteration"] is None
+        for a, b in zip(starts[k], draws[fresh[: k + 1].count(True) - 1], strict=True):
+            torch.testing.assert_close(a, b)
+        assert not all(torch.equal(a, b) for a, b in zip(starts[k], ends[k - 1], strict=True))
+    # the rule by hand on a pattern with every case: a lasting trial resets the count, and
+    # the trial of a fresh draw is the first of its count
+    pattern = [False, False, False, True, False, False, False, False, False]
+    assert _expected_fresh(pattern, 2) == [
+        False,
+        False,
+        True,
+        False,
+        False,
+        False,
+        True,
+        False,
+        True,
+    ]
+    # resumed from the checkpoint: the same decision for the next iteration
+    resumed = make_learner(env=Fence(0.2), **kw).resume(tmp_path)
+    assert resumed._fresh_policy_due() == learner._fresh_policy_due()
+    # off by default; negative counts and policies without init_random are refused
+    assert make_learner(**_QUICK)._fresh_policy_due() is False
+    with pytest.raises(ValueError, match="fresh_policy_after must be non-negative"):
+        PILCOConfig(fresh_policy_after=-1).validate()
+    env, x0 = Integrator(), tp.Gaussian(torch.zeros(1), torch.eye(1))
+    cost = SaturatingCost(target=torch.tensor([1.0]), weight=torch.tensor([1.0]))
+    with pytest.raises(ValueError, match="fresh_policy_after need a policy with init_random"):
+        PILCO(env, torch.nn.Linear(1, 1), cost, tp.MomentMatching(), 5, x0,
+              PILCOConfig(fresh_policy_after=2))  # fmt: skip
 
 
 def test_start_states_join_p_x0_in_the_objective_only(tmp_path):

@@ -236,6 +236,14 @@ class PILCOConfig:
             the paper's standard normal for the RBF networks: a global search whose
             best run is kept by its objective). A ``restart_init`` given to
             :class:`PILCO` replaces either.
+        fresh_policy_after: ``K``: before an iteration's search, draw the policy afresh
+            from its own random initialisation (``restart_init`` if given, else
+            ``policy.init_random(generator)``: the paper's standard normal for the RBF
+            networks) when the last ``K`` trials since its last draw all ended before
+            the horizon (falls, for a walker), and search from there; all data are
+            kept. A search stuck at a failing policy, whose warm start keeps it there,
+            gets a new start (0: never, PILCO). The record's ``fresh_policy`` says
+            when, ``trial_lasted`` whether the iteration's trials lasted the horizon.
         crash_retries: after a numerical failure of the optimisation, continue this
             many times from the best point so far with a fresh optimiser (half the
             step each time) while evaluations are left.
@@ -298,6 +306,7 @@ class PILCOConfig:
     restarts: int = 0
     restart_noise: float = 0.1
     restart_from: str = "perturbed"
+    fresh_policy_after: int = 0
     crash_retries: int = 2
     stall_restarts: int = 3
     max_rejected_in_a_row: int = 10
@@ -362,6 +371,10 @@ class PILCOConfig:
         if self.trials_per_iteration < 1:
             raise ValueError(
                 f"trials_per_iteration must be at least 1, got {self.trials_per_iteration}"
+            )
+        if self.fresh_policy_after < 0:
+            raise ValueError(
+                f"fresh_policy_after must be non-negative, got {self.fresh_policy_after}"
             )
         if self.crash_retries < 0:
             raise ValueError(f"crash_retries must be non-negative, got {self.crash_retries}")
@@ -640,13 +653,13 @@ class PILCO:
         self.absolute_targets = absolute_target_indices(absolute_targets, self.state_dim)
         self.restart_init = restart_init
         if (
-            self.config.restart_from == "random"
+            (self.config.restart_from == "random" or self.config.fresh_policy_after)
             and restart_init is None
             and not callable(getattr(policy, "init_random", None))
         ):
             raise ValueError(
-                f"restart_from='random' needs a policy with init_random(generator) or a "
-                f"restart_init; {type(policy).__name__} has neither"
+                "restart_from='random' and fresh_policy_after need a policy with "
+                f"init_random(generator) or a restart_init; {type(policy).__name__} has neither"
             )
         self.dt = float(
             self.config.dt if self.config.dt is not None else getattr(env.unwrapped, "dt", 1.0)
@@ -1372,8 +1385,12 @@ class PILCO:
         fit_seconds = time.perf_counter() - t_fit
         # 2. policy, from the last one or from the best trial's
         params = _policy_params(self.policy)
-        start = self.iteration
-        if self.config.warm_start == "best_trial" and self.best_trial is not None:
+        start: int | None = self.iteration
+        fresh = self._fresh_policy_due()
+        if fresh:
+            self._draw_fresh_policy()
+            start = None
+        elif self.config.warm_start == "best_trial" and self.best_trial is not None:
             start = self.load_best_trial_policy()
         search_steps = self.search_state()[1]
         search_episode = self._start_states_episode() if search_steps else None
@@ -1391,6 +1408,7 @@ class PILCO:
         first = len(self.episodes)
         self.episodes.extend(trials)
         ep, incurred = trials[0], trials[0].costs
+        lasted = all(e.num_steps >= self.horizon for e in trials)
         per_trial = [float(e.costs.mean()) for e in trials]
         scores = [trial_score(e, trial_steps, self.config.termination_cost) for e in trials]
         score = float(np.mean(scores))
@@ -1419,6 +1437,9 @@ class PILCO:
             "rejected": opt["rejected"],
             "stalled": opt["stalled"],
             "warm_start_iteration": start,
+            # a fresh random policy started this search (config.fresh_policy_after)
+            "fresh_policy": fresh,
+            "trial_lasted": lasted,
             # the steps of the trial (start_states_from) whose states joined p(x_0) in
             # the objective, that trial's episode, and its iteration (best_trial)
             "search_start_steps": search_steps,
@@ -1446,7 +1467,7 @@ class PILCO:
         self.records.append(record)
         self.iteration = k
         # 5. a curriculum: trials that lasted the whole horizon earn a longer one
-        if self.config.horizon_increment and all(e.num_steps >= self.horizon for e in trials):
+        if self.config.horizon_increment and lasted:
             self.horizon = min(self.horizon + self.config.horizon_increment, self.max_horizon)
         logger.info(
             "iteration %d: %.1f s of data, predicted cost %.4f, incurred %.4f%s (%.1f s)",
@@ -1458,6 +1479,43 @@ class PILCO:
             record["seconds"],
         )
         return record
+
+    def _fresh_policy_due(self) -> bool:
+        """Whether the last ``fresh_policy_after`` trials since the policy's last
+        random draw all ended before their horizon (:attr:`PILCOConfig.fresh_policy_after`).
+
+        Counted from the records (a resumed or branched run counts as the original
+        would): back from the last iteration, through the one whose search started
+        from the last fresh draw (its trial is the new policy's first).
+        """
+        K = self.config.fresh_policy_after
+        if not K:
+            return False
+        falls = 0
+        for r in reversed(self.records):
+            if r.get("trial_lasted", True):
+                return False
+            falls += 1
+            if falls >= K:
+                return True
+            if r.get("fresh_policy", False):
+                return False
+        return False
+
+    def _draw_fresh_policy(self) -> None:
+        """The policy from its random initialisation, with the loop's generator."""
+        g = torch.Generator().manual_seed(int(self.rng.integers(2**63 - 1)))
+        with torch.no_grad():
+            if self.restart_init is not None:
+                self.restart_init(self.policy, g)
+            else:
+                self.policy.init_random(g)  # type: ignore[operator]
+        logger.info(
+            "iteration %d: the last %d trials ended before the horizon; the search starts "
+            "from a fresh random policy",
+            self.iteration + 1,
+            self.config.fresh_policy_after,
+        )
 
     def _prediction_arrays(self, steps: int) -> dict[str, Any]:
         D, T = self.state_dim, steps

@@ -317,6 +317,9 @@ class CompassGaitConfig:
         restart_from: ``"perturbed"``: the optimised policy with every parameter
             perturbed by ``N(0, restart_noise^2)``; ``"random"``: a new standard-normal
             draw of every parameter, as the first policy.
+        fresh_policy_after: ``K``: a new standard-normal draw of the policy, as the
+            first one, before the search after ``K`` trials in a row since its last draw
+            that fell within the horizon (``PILCOConfig.fresh_policy_after``; 0: never).
         fit_max_iter: GP fitting iterations.
         max_leg_angle: fall threshold of a leg's angle from the vertical (rad).
         toe_off_impulse: the trailing leg's push-off at every heel strike (N s, along the
@@ -429,6 +432,7 @@ class CompassGaitConfig:
     restarts: int = 0
     restart_noise: float = 0.3
     restart_from: str = "perturbed"
+    fresh_policy_after: int = 0
     fit_max_iter: int = 60
     max_leg_angle: float = math.pi / 2
     toe_off_impulse: float = 0.0
@@ -1216,6 +1220,7 @@ def make_learner(config: CompassGaitConfig):
         restarts=cfg.restarts,
         restart_noise=cfg.restart_noise,
         restart_from=cfg.restart_from,
+        fresh_policy_after=cfg.fresh_policy_after,
         fit=FitConfig(max_iter=cfg.fit_max_iter),
         progress=cfg.progress,
         keep_checkpoints=cfg.keep_checkpoints,
