@@ -673,6 +673,38 @@ def test_fresh_policy_after_trials_that_fall_short(tmp_path):
               PILCOConfig(fresh_policy_after=2))  # fmt: skip
 
 
+def test_fresh_policy_with_new_data_is_a_new_start(tmp_path):
+    """``fresh_policy_data="new"``: the fresh draw comes with new random rollouts, and the
+    GP learns from them on; every episode still counts as data, and a resumed run keeps
+    where the GP's data start."""
+    kw = dict(fresh_policy_after=1, fresh_policy_data="new", initial_horizon=4, **_QUICK)
+    kw["horizon_increment"] = 2
+    learner = make_learner(env=Fence(0.2), **kw)
+    learner.learn(3, checkpoint_dir=tmp_path)
+    fresh = [r["fresh_policy"] for r in learner.records]
+    assert fresh == _expected_fresh([r["trial_lasted"] for r in learner.records], 1)
+    assert any(fresh)
+    k = max(i for i, f in enumerate(fresh) if f)  # the last new start, before iteration k + 1
+    start = learner.records[k]["data_start"]
+    assert learner.data_start == start > 0 and learner.episodes[start].random
+    R = learner.config.initial_rollouts
+    assert sum(e.random for e in learner.episodes) == R * (1 + sum(fresh))
+    # the GP's rows are the new start's transitions alone; data_seconds counts them all
+    X, _ = learner.dataset()
+    assert X.shape[0] == sum(e.num_steps for e in learner.episodes[start:])
+    assert learner.records[k]["num_data"] == sum(
+        e.num_steps for e in learner.episodes[start : start + R]
+    )
+    assert learner.data_seconds == pytest.approx(sum(e.num_steps for e in learner.episodes) * 0.1)
+    assert learner.records[k]["horizon"] == 4  # back to the initial horizon
+    assert learner.best_trial["iteration"] >= k + 1  # trials before the new start forgotten
+    resumed = make_learner(env=Fence(0.2), **kw).resume(tmp_path)
+    assert resumed.data_start == start
+    torch.testing.assert_close(resumed.dataset()[0], X)
+    with pytest.raises(ValueError, match="fresh_policy_data must be 'keep' or 'new'"):
+        PILCOConfig(fresh_policy_data="drop").validate()
+
+
 def test_start_states_join_p_x0_in_the_objective_only(tmp_path):
     """``start_states``: the objective starts from p(x_0) and the best trial's states at
     evenly spaced steps (``N(x_t, start_state_var I)``); the recorded prediction, the

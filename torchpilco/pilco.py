@@ -244,6 +244,13 @@ class PILCOConfig:
             kept. A search stuck at a failing policy, whose warm start keeps it there,
             gets a new start (0: never, PILCO). The record's ``fresh_policy`` says
             when, ``trial_lasted`` whether the iteration's trials lasted the horizon.
+        fresh_policy_data: what the GP learns from after a fresh draw
+            (``fresh_policy_after``). ``"keep"``: all data. ``"new"``: a new start of
+            the whole learner: ``initial_rollouts`` new random-action rollouts, and the
+            GP (hyper-parameters from scratch) sees only the episodes from them on; the
+            horizon returns to ``initial_horizon`` and the best trial is forgotten.
+            The earlier episodes stay in :attr:`PILCO.episodes` and in
+            :attr:`PILCO.data_seconds`, which counts all interaction.
         crash_retries: after a numerical failure of the optimisation, continue this
             many times from the best point so far with a fresh optimiser (half the
             step each time) while evaluations are left.
@@ -307,6 +314,7 @@ class PILCOConfig:
     restart_noise: float = 0.1
     restart_from: str = "perturbed"
     fresh_policy_after: int = 0
+    fresh_policy_data: str = "keep"
     crash_retries: int = 2
     stall_restarts: int = 3
     max_rejected_in_a_row: int = 10
@@ -375,6 +383,10 @@ class PILCOConfig:
         if self.fresh_policy_after < 0:
             raise ValueError(
                 f"fresh_policy_after must be non-negative, got {self.fresh_policy_after}"
+            )
+        if self.fresh_policy_data not in ("keep", "new"):
+            raise ValueError(
+                f"fresh_policy_data must be 'keep' or 'new', got {self.fresh_policy_data!r}"
             )
         if self.crash_retries < 0:
             raise ValueError(f"crash_retries must be non-negative, got {self.crash_retries}")
@@ -667,6 +679,8 @@ class PILCO:
         # 3. the state of the loop
         self.rng = np.random.default_rng(self.config.seed)
         self.episodes: list[Episode] = []
+        # the GP's data are episodes[data_start:] (a new start, fresh_policy_data="new")
+        self.data_start = 0
         self.records: list[dict[str, Any]] = []
         self.model: GPDynamicsModel | None = None
         # the fits of earlier iterations, newest first (config.objective_models)
@@ -719,26 +733,27 @@ class PILCO:
         return self.num_transitions * self.dt
 
     def dataset(self) -> tuple[Tensor, Tensor]:
-        """The GP's training data from all episodes.
+        """The GP's training data from all episodes (since :attr:`data_start`).
 
         Returns:
             ``(inputs, targets)``: `n x (P+F)` rows ``[z(x_t); u_t]`` (`n x (P+1+F)`
             rows ``[z(x_t); e_t; u_t]`` with events) and `n x D`
             differences ``x_{t+1} - x_t`` (``x_{t+1}`` in the ``absolute_targets``).
         """
-        if not self.episodes:
+        episodes = self.episodes[self.data_start :]
+        if not episodes:
             raise RuntimeError("no data yet: run the initial rollouts first")
-        xs = torch.cat([e.states[:-1] for e in self.episodes])
-        xn = torch.cat([e.states[1:] for e in self.episodes])
-        us = torch.cat([e.actions for e in self.episodes])
+        xs = torch.cat([e.states[:-1] for e in episodes])
+        xn = torch.cat([e.states[1:] for e in episodes])
+        us = torch.cat([e.actions for e in episodes])
         z = xs if self.augment is None else self.augment.points(xs)
         Y = xn - xs
         if self.absolute_targets:
             idx = list(self.absolute_targets)
             Y[:, idx] = xn[:, idx]
         if self.has_events:
-            events = [e.events for e in self.episodes if e.events is not None]
-            if len(events) != len(self.episodes):
+            events = [e.events for e in episodes if e.events is not None]
+            if len(events) != len(episodes):
                 raise ValueError(
                     "an episode holds no events (recorded without config.event_key): the "
                     "event input cannot be built from it"
@@ -945,7 +960,9 @@ class PILCO:
     def _start_states_episode(self) -> int:
         """The index in :attr:`episodes` of the trial ``start_states`` takes."""
         if self.config.start_states_from == "longest_trial":
-            trials = [i for i, e in enumerate(self.episodes) if not e.random]
+            trials = [
+                i for i, e in enumerate(self.episodes) if not e.random and i >= self.data_start
+            ]
             return max(trials, key=lambda i: (self.episodes[i].num_steps, i))
         return int(self.best_trial.get("episode", -1))  # type: ignore[union-attr]
 
@@ -1377,8 +1394,12 @@ class PILCO:
         """One iteration: fit, optimise, predict, apply, record. Returns its record."""
         t0 = time.perf_counter()
         k = self.iteration + 1
+        # 0. a fresh policy (config.fresh_policy_after), with new data for "new"
+        fresh = self._fresh_policy_due()
+        if fresh and self.config.fresh_policy_data == "new":
+            self._new_start()
         data_before = self.data_seconds
-        n_data = self.num_transitions
+        n_data = sum(e.num_steps for e in self.episodes[self.data_start :])
         # 1. model
         t_fit = time.perf_counter()
         self.fit_model()
@@ -1386,7 +1407,6 @@ class PILCO:
         # 2. policy, from the last one or from the best trial's
         params = _policy_params(self.policy)
         start: int | None = self.iteration
-        fresh = self._fresh_policy_due()
         if fresh:
             self._draw_fresh_policy()
             start = None
@@ -1437,8 +1457,10 @@ class PILCO:
             "rejected": opt["rejected"],
             "stalled": opt["stalled"],
             "warm_start_iteration": start,
-            # a fresh random policy started this search (config.fresh_policy_after)
+            # a fresh random policy started this search (config.fresh_policy_after), and
+            # the first episode the GP learnt from (config.fresh_policy_data)
             "fresh_policy": fresh,
+            "data_start": self.data_start,
             "trial_lasted": lasted,
             # the steps of the trial (start_states_from) whose states joined p(x_0) in
             # the objective, that trial's episode, and its iteration (best_trial)
@@ -1501,6 +1523,20 @@ class PILCO:
             if r.get("fresh_policy", False):
                 return False
         return False
+
+    def _new_start(self) -> None:
+        """A new start of the learner (``fresh_policy_data="new"``): new random
+        rollouts from the initial horizon, a GP of them alone, no best trial."""
+        self.horizon = min(self.config.initial_horizon or self.max_horizon, self.max_horizon)
+        self.data_start = len(self.episodes)
+        self.model, self.past_models, self.best_trial = None, [], None
+        self.initial_data()
+        logger.info(
+            "iteration %d: a new start: %d random rollout(s); the GP learns from episode %d on",
+            self.iteration + 1,
+            self.config.initial_rollouts,
+            self.data_start,
+        )
 
     def _draw_fresh_policy(self) -> None:
         """The policy from its random initialisation, with the loop's generator."""
@@ -1668,6 +1704,7 @@ class PILCO:
             # whether the GP's input after z is an event (EventGPDynamicsModel)
             "event_input": self.has_events,
             "episodes": [e.to_dict() for e in self.episodes],
+            "data_start": self.data_start,
             "records": self.records,
             "policy": self.policy.state_dict(),
             "model": None if self.model is None else self.model.state_dict(),
@@ -1715,6 +1752,7 @@ class PILCO:
         self.iteration = int(state["iteration"])
         self.horizon = int(state["horizon"])
         self.episodes = [Episode(**e) for e in state["episodes"]]
+        self.data_start = int(state.get("data_start", 0))  # none before fresh_policy_data
         self.records = list(state["records"])
         self.policy.load_state_dict(state["policy"])
         self.best_trial = state.get("best_trial")  # none before warm_start existed

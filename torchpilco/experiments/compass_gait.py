@@ -320,6 +320,9 @@ class CompassGaitConfig:
         fresh_policy_after: ``K``: a new standard-normal draw of the policy, as the
             first one, before the search after ``K`` trials in a row since its last draw
             that fell within the horizon (``PILCOConfig.fresh_policy_after``; 0: never).
+        fresh_policy_data: ``"keep"`` (the GP keeps all data after a fresh draw) or
+            ``"new"`` (a new start: new random torques, and the GP learns from them on;
+            ``PILCOConfig.fresh_policy_data``). All interaction counts as data.
         fit_max_iter: GP fitting iterations.
         max_leg_angle: fall threshold of a leg's angle from the vertical (rad).
         toe_off_impulse: the trailing leg's push-off at every heel strike (N s, along the
@@ -433,6 +436,7 @@ class CompassGaitConfig:
     restart_noise: float = 0.3
     restart_from: str = "perturbed"
     fresh_policy_after: int = 0
+    fresh_policy_data: str = "keep"
     fit_max_iter: int = 60
     max_leg_angle: float = math.pi / 2
     toe_off_impulse: float = 0.0
@@ -1221,6 +1225,7 @@ def make_learner(config: CompassGaitConfig):
         restart_noise=cfg.restart_noise,
         restart_from=cfg.restart_from,
         fresh_policy_after=cfg.fresh_policy_after,
+        fresh_policy_data=cfg.fresh_policy_data,
         fit=FitConfig(max_iter=cfg.fit_max_iter),
         progress=cfg.progress,
         keep_checkpoints=cfg.keep_checkpoints,
