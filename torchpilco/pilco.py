@@ -180,7 +180,8 @@ class PILCOConfig:
             horizon). A search that found a good policy and then lost it starts from
             it again, with the failed trials' data in the model. Trials of a horizon
             that grows are compared per step. The record's ``warm_start_iteration``
-            names the iteration it started from, ``trial_score`` the trial's score.
+            names the iteration it started from (None: a fresh draw,
+            ``fresh_policy_after``), ``trial_score`` the trial's score.
         termination_cost: the cost per step after a trial ended early, for ranking
             trials (``warm_start="best_trial"``); None: its final state's cost, as if
             that state were absorbing. A task whose termination is a failure sets the
