@@ -647,7 +647,7 @@ class PILCO:
         self.cost = cost.to(self.dtype)
         self.propagator = propagator
         self.max_horizon = horizon
-        self.horizon = min(self.config.initial_horizon or horizon, horizon)
+        self.horizon = self._first_horizon()
         self.initial_state = _as_dtype(initial_state, self.dtype)
         # the objective's start (search_state); p(x_0) itself unless given
         self.search_initial_state = (
@@ -1093,12 +1093,8 @@ class PILCO:
         ``restart_noise``.
         """
         g = torch.Generator().manual_seed(int(self.rng.integers(2**63 - 1)))
-        if self.restart_init is not None:
-            self.restart_init(self.policy, g)
-            return
-        if not fresh and self.config.restart_from == "random":
-            with torch.no_grad():
-                self.policy.init_random(g)  # type: ignore[operator]
+        if self.restart_init is not None or (not fresh and self.config.restart_from == "random"):
+            self._draw_random_policy(g)
             return
         init = getattr(self.policy, "init_from_states", None)
         if fresh and callable(init):
@@ -1525,10 +1521,14 @@ class PILCO:
                 return False
         return False
 
+    def _first_horizon(self) -> int:
+        """The horizon of the first iterations: ``initial_horizon``, at most ``max_horizon``."""
+        return min(self.config.initial_horizon or self.max_horizon, self.max_horizon)
+
     def _new_start(self) -> None:
         """A new start of the learner (``fresh_policy_data="new"``): new random
         rollouts from the initial horizon, a GP of them alone, no best trial."""
-        self.horizon = min(self.config.initial_horizon or self.max_horizon, self.max_horizon)
+        self.horizon = self._first_horizon()
         self.data_start = len(self.episodes)
         self.model, self.past_models, self.best_trial = None, [], None
         self.initial_data()
@@ -1539,14 +1539,17 @@ class PILCO:
             self.data_start,
         )
 
+    def _draw_random_policy(self, g: torch.Generator) -> None:
+        """``restart_init(policy, g)`` if given, else ``policy.init_random(g)``."""
+        if self.restart_init is not None:
+            self.restart_init(self.policy, g)
+        else:
+            with torch.no_grad():
+                self.policy.init_random(g)  # type: ignore[operator]
+
     def _draw_fresh_policy(self) -> None:
         """The policy from its random initialisation, with the loop's generator."""
-        g = torch.Generator().manual_seed(int(self.rng.integers(2**63 - 1)))
-        with torch.no_grad():
-            if self.restart_init is not None:
-                self.restart_init(self.policy, g)
-            else:
-                self.policy.init_random(g)  # type: ignore[operator]
+        self._draw_random_policy(torch.Generator().manual_seed(int(self.rng.integers(2**63 - 1))))
         logger.info(
             "iteration %d: the last %d trials ended before the horizon; the search starts "
             "from a fresh random policy",
