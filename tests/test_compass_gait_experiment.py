@@ -278,6 +278,8 @@ def test_parse_seeds_and_bad_config():
         ("max_data_seconds", -1.0),
         ("restart_from", "elsewhere"),
         ("max_data_seconds", math.inf),
+        ("initial_random_torque", 0.0),
+        ("initial_random_torque", 25.0),
     ):
         with pytest.raises(ValueError, match=field):
             CompassGaitConfig(**{field: value}).validate()
@@ -328,6 +330,12 @@ def test_growing_horizon_and_exploration_settings_reach_the_learner():
     assert cg.make_learner(latest).config.start_states_from == "longest_trial"
     assert fixed.config.exploration == 0.0
     assert cg.make_learner(CompassGaitConfig(exploration=-0.2)).config.exploration == -0.2
+    # the random torques' bound, as the fraction of the actuator's 20 N m
+    assert fixed.config.random_action_scale == 1.0
+    weak = cg.make_learner(CompassGaitConfig(initial_random_torque=5.0, progress=False))
+    assert weak.config.random_action_scale == 0.25
+    weak.initial_data()
+    assert 0 < max(e.actions.abs().max() for e in weak.episodes) <= 5.0
 
 
 def test_search_initial_var_widens_only_the_objectives_start():

@@ -1157,6 +1157,23 @@ def test_bad_arguments_are_rejected():
         PILCO(env, policy, cost, mm, 5, x0).dataset()
 
 
+def test_random_action_scale_shrinks_the_random_actions_about_the_centre():
+    """``random_action_scale = s``: random actions uniform on the middle ``s`` of the
+    action space; ``s = 1`` draws the very numbers of the whole space."""
+    full = make_learner(seed=3).rollout(400, random=True, seed=1).actions
+    assert full.abs().max() > 0.95
+    for s in (0.25, 0.5):
+        a = make_learner(seed=3, random_action_scale=s).rollout(400, random=True, seed=1)
+        # the same uniform draws, mapped onto [-s, s]: u = s * u_full
+        torch.testing.assert_close(a.actions, s * full, rtol=0, atol=1e-12)
+        assert a.actions.abs().max() <= s
+    one = make_learner(seed=3, random_action_scale=1.0).rollout(400, random=True, seed=1)
+    assert torch.equal(one.actions, full)
+    for bad in (0, -0.5, 1.5, float("nan")):
+        with pytest.raises(ValueError, match="random_action_scale must be in"):
+            PILCOConfig(random_action_scale=bad).validate()
+
+
 # -- the recording -----------------------------------------------------------------------------
 def _entities(path) -> set[str]:
     import rerun.chunk

@@ -129,6 +129,8 @@ class PILCOConfig:
         dt: seconds per environment step; ``None`` reads ``env.unwrapped.dt`` (1.0 if absent).
         initial_rollouts: number of random-action episodes before the first iteration.
         initial_rollout_steps: their length in steps (default: the horizon).
+        random_action_scale: ``s`` in ``(0, 1]``: the random actions are uniform on the
+            action space shrunk about its centre by ``s`` (1: the whole space).
         optimizer: ``"lbfgs"`` (strong-Wolfe line search), ``"adam"``, or
             ``"cmaes"``: separable CMA-ES (the optional ``cma`` package), no
             gradients, on the particle objective (:meth:`PILCO.population_objective`;
@@ -290,6 +292,7 @@ class PILCOConfig:
     dt: float | None = None
     initial_rollouts: int = 1
     initial_rollout_steps: int | None = None
+    random_action_scale: float = 1.0
     optimizer: str = "lbfgs"
     policy_iterations: int = 100
     policy_max_evals: int | None = None
@@ -385,6 +388,9 @@ class PILCOConfig:
             raise ValueError(
                 f"fresh_policy_after must be non-negative, got {self.fresh_policy_after}"
             )
+        s = self.random_action_scale
+        if not (isinstance(s, (int, float)) and math.isfinite(s) and 0 < s <= 1):
+            raise ValueError(f"random_action_scale must be in (0, 1], got {s!r}")
         if self.fresh_policy_data not in ("keep", "new"):
             raise ValueError(
                 f"fresh_policy_data must be 'keep' or 'new', got {self.fresh_policy_data!r}"
@@ -776,7 +782,8 @@ class PILCO:
 
         Args:
             steps: the most steps (fewer if the episode terminates or is truncated).
-            random: uniform random actions in the action space instead of the policy.
+            random: uniform random actions in the action space (shrunk about its centre
+                by ``config.random_action_scale``) instead of the policy.
             seed: the reset seed (drawn from the loop's generator if omitted).
 
         Returns:
@@ -785,6 +792,10 @@ class PILCO:
         space = self.env.action_space
         low = np.asarray(space.low, dtype=np.float64)
         high = np.asarray(space.high, dtype=np.float64)
+        s = self.config.random_action_scale
+        if s != 1:  # (s = 1 keeps the bounds to the last bit)
+            mid, half = (low + high) / 2, (high - low) / 2 * s
+            low, high = mid - half, mid + half
         if seed is None:
             seed = int(self.rng.integers(2**31 - 1))
         obs, info = self.env.reset(seed=seed)

@@ -231,6 +231,8 @@ class CompassGaitConfig:
             ``PILCOConfig.trial_extra_steps``.
         initial_random_rollouts: random-torque episodes before the first iteration.
         initial_random_seconds: their length (s; shorter if the walker falls).
+        initial_random_torque: their torques are uniform on ``[-a, a]`` N m, ``a`` this
+            value (at most the actuator's 20 N m; ``PILCOConfig.random_action_scale``).
         initial_mean: ``mu_0`` in the env's coordinates (left leg in stance, where both
             coordinate systems agree).
         initial_var: ``Sigma_0 = initial_var * I``.
@@ -403,6 +405,7 @@ class CompassGaitConfig:
     trial_extra_seconds: float = 0.0
     initial_random_rollouts: int = 2
     initial_random_seconds: float = 1.0
+    initial_random_torque: float = 20.0
     initial_mean: tuple[float, ...] = INITIAL_MEAN
     initial_var: float = 1e-4
     search_initial_var: float = 0.0
@@ -567,6 +570,9 @@ class CompassGaitConfig:
                 f"horizon_increment_seconds={self.horizon_increment_seconds} is less than "
                 f"half a control period (dt={self.dt})"
             )
+        a = self.initial_random_torque
+        if not (isinstance(a, (int, float)) and math.isfinite(a) and 0 < a <= 20):
+            raise ValueError(f"initial_random_torque must be in (0, 20] N m, got {a!r}")
         if self.velocity_weight < 0:
             raise ValueError(f"velocity_weight must be non-negative, got {self.velocity_weight}")
         if not (math.isfinite(self.max_data_seconds) and self.max_data_seconds >= 0):
@@ -1198,6 +1204,7 @@ def make_learner(config: CompassGaitConfig):
         dt=cfg.dt,
         initial_rollouts=cfg.initial_random_rollouts,
         initial_rollout_steps=max(1, cfg.steps(cfg.initial_random_seconds)),
+        random_action_scale=cfg.initial_random_torque / 20.0,
         optimizer=cfg.optimizer,
         adam_lr=cfg.adam_lr,
         cmaes_generations=cfg.cmaes_generations,
