@@ -572,6 +572,69 @@ def test_local_study_two_seeds(tmp_path):
     assert all("solved_model_seconds" in p for p in study["per_seed"])
 
 
+_ORPHAN_PARENT = """
+import multiprocessing as mp, os, time
+from concurrent.futures import ProcessPoolExecutor
+from torchpilco.experiments.compass_gait import _exit_with_parent
+
+
+def pid_after(seconds):
+    time.sleep(seconds)
+    return os.getpid()
+
+
+if __name__ == "__main__":
+    ctx = mp.get_context("spawn")
+    pool = ProcessPoolExecutor(
+        2, mp_context=ctx, initializer=_exit_with_parent, initargs=(os.getpid(), 0.2)
+    )
+    pids = {f.result() for f in [pool.submit(pid_after, 1.0) for _ in range(2)]}
+    print(" ".join(str(p) for p in pids), flush=True)
+    pool.submit(time.sleep, 120)
+    time.sleep(120)
+"""
+
+
+def test_study_workers_end_when_the_study_is_killed(tmp_path):
+    """A study's worker processes watch their parent: killed, the parent takes them along."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    script = tmp_path / "parent.py"
+    script.write_text(_ORPHAN_PARENT)
+    proc = subprocess.Popen(
+        [sys.executable, str(script)], stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True
+    )
+    try:
+        workers = [int(p) for p in proc.stdout.readline().split()]
+        assert workers and all(_alive(p) for p in workers)
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait(10)
+        deadline = time.monotonic() + 20
+        while any(_alive(p) for p in workers) and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert not any(_alive(p) for p in workers)
+    finally:
+        proc.kill()
+        proc.wait(10)
+        proc.stdout.close()
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    # an exited child of init is reaped at once; a zombie's state is Z
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().split(")")[-1].split()[0] != "Z"
+    except FileNotFoundError:
+        return False
+
+
 def test_median_seconds_to_success_counts_a_failed_seed_as_infinite():
     def seeds(*values):
         return [{"solved": v is not None, "solved_model_seconds": v or math.nan} for v in values]

@@ -1937,6 +1937,23 @@ def _summarize(cfg, learner, initial, curve, final_walk, seconds) -> ExperimentR
 # ----------------------------------------------------------------------------------------
 # studies over seeds
 # ----------------------------------------------------------------------------------------
+def _exit_with_parent(parent: int, period: float = 2.0) -> None:
+    """Pool initialiser: end this worker once the study's process ``parent`` is gone.
+
+    A study killed by a signal to its own process (``kill PID``) would otherwise leave
+    its workers running to the end of their seeds; each seed's checkpoint (written
+    after every iteration) lets ``--resume`` go on from where they stopped.
+    """
+    import threading
+
+    def watch() -> None:
+        while os.getppid() == parent:
+            time.sleep(period)
+        os._exit(1)
+
+    threading.Thread(target=watch, name="torchpilco-parent-watch", daemon=True).start()
+
+
 def _run_seed(config_dict: dict[str, Any]) -> dict[str, Any]:
     """Worker: one seed's run from a plain-dict config; returns its summary."""
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s: %(message)s")
@@ -2010,7 +2027,12 @@ def run_study(
         from concurrent.futures import ProcessPoolExecutor
 
         ctx = mp.get_context("spawn")
-        with ProcessPoolExecutor(max_workers=min(workers, len(jobs)), mp_context=ctx) as pool:
+        with ProcessPoolExecutor(
+            max_workers=min(workers, len(jobs)),
+            mp_context=ctx,
+            initializer=_exit_with_parent,
+            initargs=(os.getpid(),),
+        ) as pool:
             summaries = list(pool.map(_run_seed, jobs))
     # 2. the study's figure and summary
     curves = [s["learning_curve"] for s in summaries]
