@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 import json
 import logging
 import math
@@ -703,6 +704,48 @@ def test_fresh_policy_with_new_data_is_a_new_start(tmp_path):
     torch.testing.assert_close(resumed.dataset()[0], X)
     with pytest.raises(ValueError, match="fresh_policy_data must be 'keep' or 'new'"):
         PILCOConfig(fresh_policy_data="drop").validate()
+
+
+def test_a_new_start_given_a_first_starts_generator_and_policy_repeats_it():
+    """A new start (``fresh_policy_data="new"``) from the generator state and policy a
+    first start had repeats that first start's iterations to the last bit: nothing of
+    the episodes, GPs, trials or horizon before it reaches the new start."""
+    kw = dict(fresh_policy_data="new", initial_horizon=4, horizon_increment=2, **_QUICK)
+    kw["warm_start"] = "best_trial"  # so a best trial kept from before would show
+    first = make_learner(**kw)
+    theta0 = [p.detach().clone() for p in first.policy.parameters()]
+    rng0 = copy.deepcopy(first.rng)
+    first.initial_data()
+    a = [first.step() for _ in range(3)]
+    # another seed's learner, two iterations in; then one new start with first's draws
+    other = make_learner(seed=1, **kw)
+    other.initial_data()
+    before = [other.step() for _ in range(2)]
+    due = iter([True])
+    other._fresh_policy_due = lambda: next(due, False)
+    new_start = other._new_start
+
+    def with_first_generator():
+        other.rng = copy.deepcopy(rng0)
+        new_start()
+
+    def first_policy():
+        with torch.no_grad():
+            for p, v in zip(other.policy.parameters(), theta0, strict=True):
+                p.copy_(v)
+
+    other._new_start = with_first_generator
+    other._draw_fresh_policy = first_policy
+    b = [other.step() for _ in range(3)]
+    assert b[0]["fresh_policy"] and b[0]["data_start"] == 1 + len(before)
+    assert other.data_seconds > first.data_seconds  # the old episodes still count
+    same = ["horizon", "num_data", "objective_before", "objective_after", "evaluations"]
+    same += ["incurred_cost", "trial_score", "episode_seed", "trial_lasted"]
+    same += ["pred_state_mean", "pred_state_std", "actual_states"]
+    for ra, rb in zip(a, b, strict=True):
+        assert {k: rb[k] for k in same} == {k: ra[k] for k in same}
+    for p, q in zip(first.policy.parameters(), other.policy.parameters(), strict=True):
+        assert torch.equal(p, q)
 
 
 def test_start_states_join_p_x0_in_the_objective_only(tmp_path):
