@@ -3,14 +3,16 @@
 A new start (``PILCOConfig(fresh_policy_after=K, fresh_policy_data="new")``) should
 forget everything before it but the data count. This script runs a first start of
 ``--seed`` for ``--iterations`` iterations, and a learner of another seed that, after
-one iteration, makes a new start with the first start's generator state and initial
-policy; it prints the two runs' records side by side (they should agree to the last
-bit). A short search (``--policy-evals``) keeps it to seconds.
+``--before`` iterations, makes a new start with the first start's generator state and
+initial policy; it prints the two runs' records side by side (they should agree to the
+last bit). A short search (``--policy-evals``) keeps it to seconds.
 
 Usage::
 
     python benchmarks/compass_gait_new_start.py
     python benchmarks/compass_gait_new_start.py --seed 0 --iterations 4
+    python benchmarks/compass_gait_new_start.py --other-seed 100 --before 8 \
+        --policy-evals 60 --iterations 2
 """
 
 from __future__ import annotations
@@ -39,6 +41,7 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=4)
     ap.add_argument("--other-seed", type=int, default=105, help="the learner that restarts")
     ap.add_argument("--iterations", type=int, default=3)
+    ap.add_argument("--before", type=int, default=1, help="its iterations before the new start")
     ap.add_argument("--policy-evals", type=int, default=8)
     args = ap.parse_args()
     torch.set_num_threads(1)
@@ -55,12 +58,17 @@ def main() -> None:
     rng0 = copy.deepcopy(first.rng)
     first.initial_data()
     a = [first.step() for _ in range(args.iterations)]
-    # 2. another seed, one iteration in, then a new start with the first's draws
+    # 2. another seed, --before iterations in, then a new start with the first's draws
     other = make_learner(
         CompassGaitConfig.from_preset("walk", seed=args.other_seed, fresh_policy_data="new", **kw)
     )
     other.initial_data()
-    other.step()
+    for _ in range(args.before):
+        r = other.step()
+        print(
+            f"restarting learner, iteration {r['iteration']}: trial of {r['trial_steps']} "
+            f"steps lasted {r['trial_lasted']}, {r['data_seconds_after']:.1f} s of data"
+        )
     due = iter([True])
     other._fresh_policy_due = lambda: next(due, False)  # type: ignore[method-assign]
     new_start = other._new_start
