@@ -45,6 +45,7 @@ def main() -> None:
     ap.add_argument("--policy-evals", type=int, default=8)
     args = ap.parse_args()
     torch.set_num_threads(1)
+    torch.set_default_dtype(torch.float64)  # as compass_gait.run does
     kw = dict(
         exploration=-0.75,
         policy_iterations=args.policy_evals,
