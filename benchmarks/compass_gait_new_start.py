@@ -23,6 +23,7 @@ import copy
 import torch
 
 from torchpilco.experiments.compass_gait import CompassGaitConfig, make_learner
+from torchpilco.testing import force_new_start
 
 KEYS = (
     "horizon",
@@ -70,21 +71,7 @@ def main() -> None:
             f"restarting learner, iteration {r['iteration']}: trial of {r['trial_steps']} "
             f"steps lasted {r['trial_lasted']}, {r['data_seconds_after']:.1f} s of data"
         )
-    due = iter([True])
-    other._fresh_policy_due = lambda: next(due, False)  # type: ignore[method-assign]
-    new_start = other._new_start
-
-    def with_first_generator() -> None:
-        other.rng = copy.deepcopy(rng0)
-        new_start()
-
-    def first_policy() -> None:
-        with torch.no_grad():
-            for p, v in zip(other.policy.parameters(), theta0, strict=True):
-                p.copy_(v)
-
-    other._new_start = with_first_generator  # type: ignore[method-assign]
-    other._draw_fresh_policy = first_policy  # type: ignore[method-assign]
+    force_new_start(other, rng0, theta0)
     b = [other.step() for _ in range(args.iterations)]
     # 3. side by side
     same = True

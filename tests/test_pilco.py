@@ -27,6 +27,7 @@ from torchpilco.pilco import (
     trial_score,
 )
 from torchpilco.policies import LinearPolicy
+from torchpilco.testing import force_new_start
 
 
 @pytest.fixture(autouse=True)
@@ -721,22 +722,9 @@ def test_a_new_start_given_a_first_starts_generator_and_policy_repeats_it():
     other = make_learner(seed=1, **kw)
     other.initial_data()
     before = [other.step() for _ in range(2)]
-    due = iter([True])
-    other._fresh_policy_due = lambda: next(due, False)
-    new_start = other._new_start
-
-    def with_first_generator():
-        other.rng = copy.deepcopy(rng0)
-        new_start()
-
-    def first_policy():
-        with torch.no_grad():
-            for p, v in zip(other.policy.parameters(), theta0, strict=True):
-                p.copy_(v)
-
-    other._new_start = with_first_generator
-    other._draw_fresh_policy = first_policy
+    force_new_start(other, rng0, theta0)
     b = [other.step() for _ in range(3)]
+    assert [r["fresh_policy"] for r in b] == [True, False, False]  # one new start
     assert b[0]["fresh_policy"] and b[0]["data_start"] == 1 + len(before)
     assert other.data_seconds > first.data_seconds  # the old episodes still count
     same = ["horizon", "num_data", "objective_before", "objective_after", "evaluations"]
@@ -746,6 +734,8 @@ def test_a_new_start_given_a_first_starts_generator_and_policy_repeats_it():
         assert {k: rb[k] for k in same} == {k: ra[k] for k in same}
     for p, q in zip(first.policy.parameters(), other.policy.parameters(), strict=True):
         assert torch.equal(p, q)
+    with pytest.raises(ValueError, match="fresh_policy_data='new'"):
+        force_new_start(make_learner(**_QUICK), rng0, theta0)
 
 
 def test_start_states_join_p_x0_in_the_objective_only(tmp_path):

@@ -15,9 +15,13 @@ by the Monte Carlo standard error, differentiability, and clear errors on bad in
 
 from __future__ import annotations
 
+import copy
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
+import numpy as np
 import torch
 from torch import Tensor
 
@@ -25,6 +29,9 @@ from torchpilco.costs.base import ExpectedCost
 from torchpilco.distributions import Gaussian, Prediction
 from torchpilco.models.gp_dynamics import GPDynamicsModel
 from torchpilco.propagation.base import Propagator
+
+if TYPE_CHECKING:
+    from torchpilco.pilco import PILCO
 
 __all__ = [
     "MonteCarloMoments",
@@ -35,6 +42,7 @@ __all__ = [
     "assert_within_se",
     "correlated_covariance",
     "equicorrelated_covariance",
+    "force_new_start",
     "make_toy_model",
     "monte_carlo_moments",
     "sample_moments",
@@ -387,3 +395,52 @@ class PropagatorTestCase:
                     strict=True,
                 ):
                     torch.testing.assert_close(a[i, j], b, rtol=1e-10, atol=1e-12)
+
+
+def force_new_start(
+    learner: PILCO, rng: np.random.Generator, policy_params: Sequence[Tensor]
+) -> None:
+    """Make ``learner``'s next :meth:`~torchpilco.PILCO.step` a new start with given draws.
+
+    The new start (``fresh_policy_data="new"``) is made whatever the trials so far;
+    its loop generator is a copy of ``rng`` from just before its random rollouts,
+    and its fresh policy is ``policy_params`` (in ``policy.parameters()`` order)
+    instead of a random draw. Each of the three overrides acts once. Given a first
+    start's generator (before its random rollouts) and initial policy, the new start
+    must repeat that first start to the last bit: nothing from before it may reach it.
+
+    Args:
+        learner: a :class:`~torchpilco.PILCO` with ``config.fresh_policy_data="new"``.
+        rng: the generator state to start from (copied; left as it is).
+        policy_params: the policy's parameters, in ``policy.parameters()`` order.
+
+    Raises:
+        ValueError: ``fresh_policy_data`` is not ``"new"``.
+    """
+    if learner.config.fresh_policy_data != "new":
+        raise ValueError(
+            "force_new_start needs config.fresh_policy_data='new', got "
+            f"{learner.config.fresh_policy_data!r}"
+        )
+    values = [v.detach().clone() for v in policy_params]
+    new_start = learner._new_start
+
+    # instance attributes over the class's methods, each deleted at its one use
+    def due() -> bool:
+        del learner._fresh_policy_due
+        return True
+
+    def with_rng() -> None:
+        del learner._new_start
+        learner.rng = copy.deepcopy(rng)
+        new_start()
+
+    def with_policy() -> None:
+        del learner._draw_fresh_policy
+        with torch.no_grad():
+            for p, v in zip(learner.policy.parameters(), values, strict=True):
+                p.copy_(v)
+
+    learner._fresh_policy_due = due  # type: ignore[method-assign]
+    learner._new_start = with_rng  # type: ignore[method-assign]
+    learner._draw_fresh_policy = with_policy  # type: ignore[method-assign]

@@ -1204,7 +1204,7 @@ def make_learner(config: CompassGaitConfig):
         dt=cfg.dt,
         initial_rollouts=cfg.initial_random_rollouts,
         initial_rollout_steps=max(1, cfg.steps(cfg.initial_random_seconds)),
-        random_action_scale=cfg.initial_random_torque / 20.0,
+        random_action_scale=cfg.initial_random_torque / env.params.max_torque,
         optimizer=cfg.optimizer,
         adam_lr=cfg.adam_lr,
         cmaes_generations=cfg.cmaes_generations,
