@@ -998,3 +998,34 @@ def test_learning_curve_of_several_groups(tmp_path):
     assert os.path.getsize(path) > 0
     with pytest.raises(ValueError, match="'particles' holds no curve"):
         cg.plot_learning_curve({"particles": []}, str(tmp_path / "d.png"))
+
+
+def test_first_starts_benchmark_draws_the_arms_policies_and_counts(benchmark_script, capsys):
+    """benchmarks/compass_gait_first_starts.py: arm A keeps the seed's draw, B and C draw
+    other policies (the random torques the same), and the report counts the seeds."""
+    mod = benchmark_script("compass_gait_first_starts")
+    assert mod.policy_generator(3, "A") is None
+    b, c = (torch.randn(5, generator=mod.policy_generator(3, a)) for a in "BC")
+    assert not torch.equal(b, c)
+    assert torch.equal(c, torch.randn(5, generator=mod.policy_generator(3, "C")))
+    with pytest.raises(ValueError, match="unknown arm 'D'"):
+        mod.policy_generator(3, "D")
+    threads = torch.get_num_threads()
+    short = ("policy_iterations=2", "policy_max_evals=2", "fit_max_iter=3")
+    try:
+        runs = {a: mod.first_start((3, a, 1, short)) for a in "AC"}
+    finally:
+        torch.set_num_threads(threads)
+    (a1,), (c1,) = runs["A"]["iterations"], runs["C"]["iterations"]
+    assert a1[:2] == c1[:2] == [1, pytest.approx(a1[1])]  # the same random torques
+    assert a1[3] != c1[3]  # another policy, another search
+    rows = [
+        {"seed": 1, "arm": "A", "iterations": [[1, 2.0, 9, 0.1]]},
+        {"seed": 1, "arm": "C", "iterations": [[1, 2.0, 0, 0.2], [2, 3.0, 8, 0.2]]},
+        {"seed": 2, "arm": "A", "iterations": [[1, 2.0, 3, 0.3]]},
+    ]
+    mod.report(rows, "AC", 9)
+    out = capsys.readouterr().out
+    assert "arm A: 1/2 seeds learn" in out and "arm C: 0/1 seeds learn" in out
+    assert "1 | 9 (0.100) * | 0 (0.200) 8 (0.200)" in out
+    assert "A against C: one-sided Fisher exact p = 0.667" in out  # 2/3: hypergeometric
