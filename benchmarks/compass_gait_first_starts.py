@@ -14,7 +14,8 @@ policy's draw leaves alone):
 It prints, per seed and arm, the test successes of each iteration (the objective after
 the search in brackets; ``*`` marks a success, 9 of 10 test starts), and per arm how many
 seeds learn, with a one-sided Fisher exact test of ``A`` against each other arm. Results
-go, one JSON line per run, to ``--out``; a re-run skips the runs already there.
+go, one JSON line per run, to ``--out``; a re-run with the same ``--set`` and
+``--iterations`` skips the runs already there (and reports only runs of those settings).
 
 Usage (about 10 s per run and worker on 2 cores)::
 
@@ -79,7 +80,13 @@ def first_start(job: tuple[int, str, int, tuple[str, ...]]) -> dict:
         return bool(test["solved"])
 
     learner.learn(iterations, callback=after)
-    return {"seed": seed, "arm": arm, "iterations": out}
+    return {
+        "seed": seed,
+        "arm": arm,
+        "set": list(sets),
+        "max_iterations": iterations,
+        "iterations": out,
+    }
 
 
 def report(rows: list[dict], arms: str, success_min: int) -> None:
@@ -123,9 +130,10 @@ def main() -> None:
     for a in args.arms:
         policy_generator(0, a)  # an unknown arm fails here, not in a worker
     rows = []
-    if os.path.exists(args.out):
+    if os.path.exists(args.out):  # the runs of these settings already there
         with open(args.out) as f:
             rows = [json.loads(line) for line in f if line.strip()]
+        rows = [r for r in rows if r["set"] == args.set and r["max_iterations"] == args.iterations]
     done = {(r["seed"], r["arm"]) for r in rows}
     jobs = [
         (s, a, args.iterations, tuple(args.set))

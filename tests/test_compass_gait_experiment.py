@@ -1016,6 +1016,7 @@ def test_first_starts_benchmark_draws_the_arms_policies_and_counts(benchmark_scr
         runs = {a: mod.first_start((3, a, 1, short)) for a in "AC"}
     finally:
         torch.set_num_threads(threads)
+    assert runs["A"]["set"] == list(short) and runs["A"]["max_iterations"] == 1
     (a1,), (c1,) = runs["A"]["iterations"], runs["C"]["iterations"]
     assert a1[:2] == c1[:2] == [1, pytest.approx(a1[1])]  # the same random torques
     assert a1[3] != c1[3]  # another policy, another search
