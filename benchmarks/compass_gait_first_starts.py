@@ -148,7 +148,8 @@ def main() -> None:
             f.write(json.dumps(r) + "\n")
             f.flush()
     seeds = set(cg.parse_seeds(args.seeds))
-    success_min = cg.CompassGaitConfig().success_min
+    fields = parse_fields(cg.CompassGaitConfig, dict(s.split("=", 1) for s in args.set))
+    success_min = cg.CompassGaitConfig.from_preset("walk", **fields).success_min
     report([r for r in rows if r["seed"] in seeds], args.arms, success_min)
 
 
