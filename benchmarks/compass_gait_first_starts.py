@@ -30,6 +30,7 @@ import argparse
 import collections
 import json
 import os
+from collections.abc import Sequence
 from multiprocessing import Pool
 
 import numpy as np
@@ -37,7 +38,7 @@ import torch
 from scipy.stats import fisher_exact
 from tqdm import tqdm
 
-from torchpilco.cli import parse_fields
+from torchpilco.cli import _key_value, parse_fields
 from torchpilco.experiments import compass_gait as cg
 
 ARMS = ("A", "B", "C")
@@ -56,14 +57,23 @@ def policy_generator(seed: int, arm: str) -> torch.Generator | None:
     raise ValueError(f"unknown arm {arm!r}; the arms are {ARMS}")
 
 
+def settings(sets: Sequence[str]) -> dict:
+    """The config fields of ``--set FIELD=VALUE`` texts (a clear error for a bad one)."""
+    return parse_fields(cg.CompassGaitConfig, dict(_key_value(s) for s in sets))
+
+
 def first_start(job: tuple[int, str, int, tuple[str, ...]]) -> dict:
     """One seed's first iterations under one arm: `[iteration, data (s), successes, objective]`."""
     seed, arm, iterations, sets = job
     torch.set_num_threads(1)
     torch.set_default_dtype(torch.float64)  # as compass_gait.run does (the draw depends on it)
-    fields = parse_fields(cg.CompassGaitConfig, dict(s.split("=", 1) for s in sets))
     cfg = cg.CompassGaitConfig.from_preset(
-        "walk", seed=seed, exploration=-0.75, iterations=iterations, progress=False, **fields
+        "walk",
+        seed=seed,
+        exploration=-0.75,
+        iterations=iterations,
+        progress=False,
+        **settings(sets),
     ).effective()
     learner = cg.make_learner(cfg)
     g = policy_generator(seed, arm)
@@ -128,7 +138,8 @@ def main() -> None:
     ap.add_argument("--out", default="runs/compass_gait_first_starts.jsonl")
     args = ap.parse_args()
     for a in args.arms:
-        policy_generator(0, a)  # an unknown arm fails here, not in a worker
+        policy_generator(0, a)  # an unknown arm (or setting, below) fails here, not in a worker
+    success_min = cg.CompassGaitConfig.from_preset("walk", **settings(args.set)).success_min
     rows = []
     if os.path.exists(args.out):  # the runs of these settings already there
         with open(args.out) as f:
@@ -148,8 +159,6 @@ def main() -> None:
             f.write(json.dumps(r) + "\n")
             f.flush()
     seeds = set(cg.parse_seeds(args.seeds))
-    fields = parse_fields(cg.CompassGaitConfig, dict(s.split("=", 1) for s in args.set))
-    success_min = cg.CompassGaitConfig.from_preset("walk", **fields).success_min
     report([r for r in rows if r["seed"] in seeds], args.arms, success_min)
 
 
