@@ -56,7 +56,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from torchpilco.cli import build_config
+from torchpilco.cli import build_config, parse_fields, parse_sets
 from torchpilco.distributions import Gaussian
 from torchpilco.experiments import compass_gait as cg
 from torchpilco.experiments import make_propagator, success_interval
@@ -296,10 +296,17 @@ def main(argv=None) -> dict[str, Any]:
     if args.start_predictions < 0:
         raise SystemExit(f"--start-predictions must be >= 0, got {args.start_predictions}")
     torch.set_default_dtype(torch.float64)
-    over = dict(s.split("=", 1) for s in args.set)
-    if args.horizon > 0:
-        over["horizon_seconds"] = str(args.horizon)
-    config = load_config(args.run, over)
+    try:
+        over = parse_sets(args.set)
+        if args.horizon > 0:
+            over["horizon_seconds"] = str(args.horizon)
+        parse_fields(cg.CompassGaitConfig, over)  # before the run's files are read
+    except ValueError as err:
+        ap.error(str(err))
+    try:
+        config = load_config(args.run, over)
+    except (ValueError, FileNotFoundError) as err:
+        ap.error(str(err))
     ck = args.checkpoint or os.path.join(args.run, CHECKPOINT_FILE)
     learner = load_learner(config, ck, args.policy)
     if learner.model is None:

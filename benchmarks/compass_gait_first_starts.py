@@ -38,7 +38,7 @@ import torch
 from scipy.stats import fisher_exact
 from tqdm import tqdm
 
-from torchpilco.cli import _key_value, parse_fields
+from torchpilco.cli import parse_fields, parse_sets
 from torchpilco.experiments import compass_gait as cg
 
 ARMS = ("A", "B", "C")
@@ -59,7 +59,7 @@ def policy_generator(seed: int, arm: str) -> torch.Generator | None:
 
 def settings(sets: Sequence[str]) -> dict:
     """The config fields of ``--set FIELD=VALUE`` texts (a clear error for a bad one)."""
-    return parse_fields(cg.CompassGaitConfig, dict(_key_value(s) for s in sets))
+    return parse_fields(cg.CompassGaitConfig, parse_sets(sets))
 
 
 def first_start(job: tuple[int, str, int, tuple[str, ...]]) -> dict:
@@ -128,7 +128,7 @@ def report(rows: list[dict], arms: str, success_min: int) -> None:
         print(f"A against {a}: one-sided Fisher exact p = {p:.3f}")
 
 
-def main() -> None:
+def main(argv: Sequence[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", default="40-79")
     ap.add_argument("--arms", default="ABC")
@@ -136,10 +136,13 @@ def main() -> None:
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE")
     ap.add_argument("--out", default="runs/compass_gait_first_starts.jsonl")
-    args = ap.parse_args()
-    for a in args.arms:
-        policy_generator(0, a)  # an unknown arm (or setting, below) fails here, not in a worker
-    success_min = cg.CompassGaitConfig.from_preset("walk", **settings(args.set)).success_min
+    args = ap.parse_args(argv)
+    try:  # an unknown arm or a bad setting fails here, not in a worker
+        for a in args.arms:
+            policy_generator(0, a)
+        success_min = cg.CompassGaitConfig.from_preset("walk", **settings(args.set)).success_min
+    except ValueError as err:
+        ap.error(str(err))
     rows = []
     if os.path.exists(args.out):  # the runs of these settings already there
         with open(args.out) as f:

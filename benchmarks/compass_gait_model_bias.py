@@ -66,7 +66,7 @@ import time
 import numpy as np
 import torch
 
-from torchpilco.cli import build_config
+from torchpilco.cli import build_config, parse_sets
 from torchpilco.experiments import compass_gait as cg
 
 
@@ -145,8 +145,12 @@ def main(argv=None):
 
     torch.set_default_dtype(torch.float64)
     torch.set_num_threads(1)
+    try:
+        base = build_config(cg.CompassGaitConfig, parse_sets(args.set))
+    except ValueError as err:
+        p.error(str(err))
     cfg = dataclasses.replace(
-        build_config(cg.CompassGaitConfig, dict(kv.split("=", 1) for kv in args.set)),
+        base,
         coordinates=args.coordinates,
         propagator="particles" if args.search == "cmaes" else args.propagator,
         num_particles=args.particles,

@@ -43,7 +43,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from torchpilco.cli import build_config
+from torchpilco.cli import build_config, parse_sets
 from torchpilco.experiments import compass_gait as cg
 from torchpilco.experiments import write_json
 from walkers.compass_gait import CompassGaitParams
@@ -612,8 +612,10 @@ def main(argv=None) -> None:
 
     torch.set_default_dtype(torch.float64)
     torch.set_num_threads(1)
-    over = dict(s.split("=", 1) for s in args.set)
-    base = build_config(cg.CompassGaitConfig, over)
+    try:
+        base = build_config(cg.CompassGaitConfig, parse_sets(args.set))
+    except ValueError as err:
+        ap.error(str(err))
     if args.objective_var is not None:
         base = dataclasses.replace(base, search_initial_var=args.objective_var)
     horizons = [float(h) for h in args.horizon.split(",")]

@@ -140,16 +140,19 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--resume", action="store_true")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
     args = p.parse_args(argv)
-    from torchpilco.cli import build_config
+    from torchpilco.cli import build_config, parse_sets
 
     parts = [x.strip() for x in args.parts.split(",") if x.strip()]
     bad = [x for x in parts if x not in PARTS]
     if bad:
         p.error(f"unknown parts {bad}; choose from {PARTS}")
     seeds = parse_seeds(args.seeds)
-    overrides = dict(kv.split("=", 1) for kv in args.overrides)
-    overrides.setdefault("progress", "false")
-    base = build_config(CompassGaitConfig, overrides)
+    try:
+        overrides = parse_sets(args.overrides)
+        overrides.setdefault("progress", "false")
+        base = build_config(CompassGaitConfig, overrides)
+    except ValueError as err:
+        p.error(str(err))
     base = dataclasses.replace(base, smoke=args.smoke or base.smoke, resume=args.resume)
     os.makedirs(args.out, exist_ok=True)
     settings = _settings(parts, base)

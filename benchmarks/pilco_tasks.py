@@ -239,7 +239,14 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     args.tasks = [t for t in args.tasks.split(",") if t]
     args.propagators = [p for p in args.propagators.split(",") if p]
-    overrides = dict(kv.split("=", 1) for kv in args.overrides)
+    from torchpilco.cli import parse_sets
+
+    try:  # a bad --set or task fails here, not inside a worker after the others' runs
+        overrides = parse_sets(args.overrides)
+        for task in args.tasks:
+            make_config(task, "moment_matching", 0, "", overrides)
+    except ValueError as err:
+        parser.error(str(err))
     jobs = [
         (task, prop, seed, os.path.join(args.out, task, prop, f"seed{seed}"))
         for task in args.tasks

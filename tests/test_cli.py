@@ -56,6 +56,48 @@ def test_build_config_overrides_and_errors():
         cli.build_config(Toy, {"rate": "fast"})
 
 
+def test_parse_sets_reads_key_value_texts_and_names_a_bad_one():
+    assert cli.parse_sets(["rate=0.1", " name = a b ", "sizes=3,4", "rate=0.2", "name="]) == {
+        "rate": "0.2",
+        "name": "",
+        "sizes": "3,4",
+    }
+    assert cli.parse_sets([]) == {}
+    assert cli.parse_sets(["expr=a=b"]) == {"expr": "a=b"}  # split at the first '='
+    with pytest.raises(ValueError, match="--set: expected key=value, got 'rate'"):
+        cli.parse_sets(["rate"])
+    with pytest.raises(ValueError, match="--opt: expected key=value, got '=1'"):
+        cli.parse_sets(["=1"], flag="--opt")
+
+
+@pytest.mark.parametrize(
+    ("script", "argv"),
+    [
+        ("compass_gait_checkpoint", ["--run", "nowhere"]),
+        ("compass_gait_model_bias", []),
+        ("compass_gait_oracle", []),
+        ("compass_gait_study", []),
+        ("compass_gait_first_starts", []),
+        ("pilco_tasks", []),
+    ],
+)
+@pytest.mark.parametrize(
+    ("bad", "says"),
+    [("rate", "expected key=value, got 'rate'"), ("nofield=3", "has no field 'nofield'")],
+)
+def test_benchmarks_refuse_a_bad_set_with_a_usage_error(
+    benchmark_script, capsys, script, argv, bad, says
+):
+    """Every benchmark that takes ``--set`` reads it with :func:`cli.parse_sets` and
+    checks the fields before any run: a usage error naming the text, not a traceback."""
+    mod = benchmark_script(script)
+    flag = "--set"
+    with pytest.raises(SystemExit) as exc:
+        mod.main([*argv, flag, bad])
+    assert exc.value.code == 2
+    assert says in capsys.readouterr().err
+
+
 def test_registry_flags_reach_the_config(capsys):
     seen = {}
 

@@ -31,7 +31,7 @@ import typing
 from collections.abc import Callable, Sequence
 from typing import Any
 
-__all__ = ["EXPERIMENTS", "register", "build_config", "main", "parse_value"]
+__all__ = ["EXPERIMENTS", "register", "build_config", "main", "parse_sets", "parse_value"]
 
 
 def _lazy(target: str) -> Callable[[Any], Any]:
@@ -201,6 +201,33 @@ def _key_value(text: str) -> tuple[str, str]:
     if not sep or not key.strip():
         raise argparse.ArgumentTypeError(f"expected key=value, got {text!r}")
     return key.strip(), value.strip()
+
+
+def parse_sets(texts: Sequence[str], flag: str = "--set") -> dict[str, str]:
+    """Field name -> value text of ``KEY=VALUE`` texts, as ``--set`` reads them.
+
+    The texts are split at their first ``=``; a key given twice keeps its last value,
+    as on the command line. Scripts that take ``--set`` use this, then
+    :func:`build_config` (or :func:`parse_fields`) for the values.
+
+    Args:
+        texts: ``KEY=VALUE`` texts, e.g. ``["exploration=-0.75", "iterations=2"]``.
+        flag: how the texts were given, for the error message.
+
+    Returns:
+        Key -> value text, both stripped of surrounding blanks.
+
+    Raises:
+        ValueError: a text without ``=`` or with an empty key.
+    """
+    pairs = {}
+    for text in texts:
+        try:
+            key, value = _key_value(text)
+        except argparse.ArgumentTypeError as err:
+            raise ValueError(f"{flag}: {err}") from None
+        pairs[key] = value
+    return pairs
 
 
 def _parser() -> argparse.ArgumentParser:
