@@ -464,6 +464,34 @@ def test_double_support_setting_reaches_the_walker_and_the_test():
     assert plain["rests"] == 0 and all(plain["fell"])
 
 
+def test_goal_stand_counts_the_upright_rests_as_successes():
+    """``goal="stand"`` (Fig. 4's stop): a test start succeeds when it ends at rest with
+    the hip at least ``stand_height`` high and has not fallen; ``"walk"`` keeps the
+    10 steps and 3 m. The stand needs the walker that can rest."""
+    cfg = CompassGaitConfig.from_preset("walk", test_starts=3, double_support=True)
+    walks = evaluate_policy(None, cfg, swing_torque=lambda y: -5.0)
+    heights = np.array(walks["final_hip_height"])
+    assert walks["successes"] == 0 and walks["rests"] == 3  # rests, no walk
+    for stand_height in (0.5, float(np.median(heights)), 1.01):
+        stand = dataclasses.replace(cfg, goal="stand", stand_height=stand_height)
+        res = evaluate_policy(None, stand, swing_torque=lambda y: -5.0)
+        assert res["successes"] == res["stands"] == int(np.sum(heights >= stand_height))
+        assert res["success"] == [bool(h >= stand_height) for h in heights]
+        assert res["solved"] == (res["successes"] >= stand.effective().success_min)
+    w = {"fell": False, "at_rest": True, "final_hip_height": 1.0, "num_steps": 0, "distance": 0}
+    stand = dataclasses.replace(cfg, goal="stand")
+    assert cg.walk_succeeded(w, stand) and not cg.walk_succeeded(w, cfg)
+    assert not cg.walk_succeeded({**w, "fell": True}, stand)
+    assert not cg.walk_succeeded({**w, "at_rest": False}, stand)
+    assert not cg.walk_succeeded({**w, "final_hip_height": 0.9}, stand)
+    walked = {**w, "at_rest": False, "num_steps": 10, "distance": 3.0}
+    assert cg.walk_succeeded(walked, cfg) and not cg.walk_succeeded(walked, stand)
+    with pytest.raises(ValueError, match="goal='stand' needs double_support"):
+        dataclasses.replace(cfg, goal="stand", double_support=False).validate()
+    with pytest.raises(ValueError, match="goal must be 'walk' or 'stand'"):
+        dataclasses.replace(cfg, goal="sit").validate()
+
+
 # -- runs -----------------------------------------------------------------------------------
 
 

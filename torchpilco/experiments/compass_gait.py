@@ -364,6 +364,13 @@ class CompassGaitConfig:
         test_starts: test starts for the success test (after every iteration).
         test_seconds: simulated time of a test walk (s).
         test_seed: seed of the first test start (``test_seed + i`` for the i-th).
+        goal: what a successful test start does: ``"walk"`` (no fall, ``success_steps``
+            heel strikes and ``success_distance`` m up the slope) or ``"stand"`` (Fig. 4's
+            stop: no fall, at rest on both feet at the end with the hip at least
+            ``stand_height`` high; needs ``double_support``, the walker that can rest).
+            With the hip height alone as the cost (``cost="height"``), ``"stand"`` makes
+            the loop's success (``solved``, ``stop_when_solved``, a study's median) the
+            stop the paper reports.
         success_steps: heel strikes a successful walk needs.
         success_distance: distance up the slope a successful walk needs (m).
         stand_height: the hip height (m above the slope) a rest on both feet must keep to
@@ -454,6 +461,7 @@ class CompassGaitConfig:
     success_steps: int = 10
     success_distance: float = 3.0
     stand_height: float = 0.95
+    goal: str = "walk"
     success_min: int = 9
     stop_when_solved: bool = True
     max_data_seconds: float = 0.0
@@ -579,6 +587,12 @@ class CompassGaitConfig:
             raise ValueError(
                 f"max_data_seconds must be finite and >= 0 (0: no limit), "
                 f"got {self.max_data_seconds}"
+            )
+        if self.goal not in ("walk", "stand"):
+            raise ValueError(f"goal must be 'walk' or 'stand', got {self.goal!r}")
+        if self.goal == "stand" and not self.double_support:
+            raise ValueError(
+                "goal='stand' needs double_support=true: without it the walker cannot rest"
             )
         if not 1 <= self.success_min <= self.test_starts:
             raise ValueError(
@@ -1526,8 +1540,12 @@ def trajectory_cost(cost, states: np.ndarray, horizon: int) -> float:
 
 
 def walk_succeeded(w: dict[str, Any], config: CompassGaitConfig) -> bool:
-    """The success test of one walk of :func:`walk`: no fall, at least ``success_steps``
-    heel strikes and ``success_distance`` m up the slope."""
+    """The success test of one walk of :func:`walk`, by ``config.goal``: ``"walk"``, no
+    fall, at least ``success_steps`` heel strikes and ``success_distance`` m up the
+    slope; ``"stand"``, no fall and at rest at the end with the hip at least
+    ``stand_height`` high."""
+    if config.goal == "stand":
+        return not w["fell"] and w["at_rest"] and w["final_hip_height"] >= config.stand_height
     return (
         not w["fell"]
         and w["num_steps"] >= config.success_steps
