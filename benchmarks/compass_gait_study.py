@@ -6,9 +6,12 @@ writes JSON and PNGs into ``--out``, then prints a table:
 * ``main``: the default experiment (moment matching, left/right coordinates, height and
   velocity cost) over ``--seeds``: success per seed, seconds of data at success (the
   successful trial included), the Fig. 5 learning curve over the seeds;
-* ``ablation``: Fig. 4, the cost on the hip height alone against height and velocity:
-  the final gaits as pictures (``ablation_height.png``, ``ablation_height_velocity.png``)
-  and as numbers (distance walked, final hip velocity, steps, falls over the 10 test
+* ``ablation``: Fig. 4 on the walker that can stop on both feet (``double_support``):
+  the cost on the hip height alone, its test the stop (``goal="stand"``, setting
+  ``height_only``), against height and velocity, its test the walk (setting
+  ``height_velocity``); the first seed's final gaits as pictures
+  (``ablation_height.png``, ``ablation_height_velocity.png``) and as numbers (distance
+  walked, final hip velocity, steps, falls, rests and upright rests over the 10 test
   starts);
 * ``propagators``: moment matching, linearisation and particles side by side (success
   rate, data needed, wall time);
@@ -54,7 +57,10 @@ def _settings(parts: list[str], base: CompassGaitConfig) -> dict[str, CompassGai
     if any(p in parts for p in ("main", "ablation", "propagators", "coordinates")):
         s["moment_matching"] = base
     if "ablation" in parts:
-        s["height_only"] = dataclasses.replace(base, cost="height", stop_when_solved=False)
+        s["height_only"] = dataclasses.replace(
+            base, cost="height", double_support=True, goal="stand"
+        )
+        s["height_velocity"] = dataclasses.replace(base, double_support=True)
     if "propagators" in parts:
         s["linearization"] = dataclasses.replace(base, propagator="linearization")
         s["particles"] = dataclasses.replace(base, propagator="particles")
@@ -90,7 +96,7 @@ def _ablation(out: str, studies: dict[str, dict], cfgs: dict[str, CompassGaitCon
     from torchpilco.experiments.compass_gait import evaluate_policy, make_learner
 
     result = {}
-    for name, label in (("height_only", "height"), ("moment_matching", "height_velocity")):
+    for name, label in (("height_only", "height"), ("height_velocity", "height_velocity")):
         if name not in studies:
             continue
         seed = studies[name]["seeds"][0]
@@ -114,6 +120,8 @@ def _ablation(out: str, studies: dict[str, dict], cfgs: dict[str, CompassGaitCon
             "final_hip_velocity_per_start": test["final_hip_velocity"],
             "steps_per_start": test["steps"],
             "falls": int(sum(test["fell"])),
+            "rests": test["rests"],
+            "stands": test["stands"],
             "strip_walk": {
                 "distance": w["distance"],
                 "steps": w["num_steps"],
@@ -197,7 +205,8 @@ def main(argv: list[str] | None = None) -> int:
         for k, v in report["ablation"].items():
             print(
                 f"  ablation {k}: distance {v['distance_mean']:.2f} m, final hip velocity "
-                f"{v['final_hip_velocity_mean']:.2f} m/s, falls {v['falls']}/10"
+                f"{v['final_hip_velocity_mean']:.2f} m/s, falls {v['falls']}/10, at rest "
+                f"{v['rests']}/10 ({v['stands']} upright)"
             )
     return 0
 
