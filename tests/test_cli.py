@@ -91,9 +91,8 @@ def test_benchmarks_refuse_a_bad_set_with_a_usage_error(
     """Every benchmark that takes ``--set`` reads it with :func:`cli.parse_sets` and
     checks the fields before any run: a usage error naming the text, not a traceback."""
     mod = benchmark_script(script)
-    flag = "--set"
     with pytest.raises(SystemExit) as exc:
-        mod.main([*argv, flag, bad])
+        mod.main([*argv, "--set", bad])
     assert exc.value.code == 2
     assert says in capsys.readouterr().err
 

@@ -134,6 +134,7 @@ __all__ = [
     "run_study",
     "main",
     "step_costs",
+    "stood",
     "trajectory_cost",
     "walk_succeeded",
 ]
@@ -1539,13 +1540,19 @@ def trajectory_cost(cost, states: np.ndarray, horizon: int) -> float:
     return float((c[:n].sum() + (horizon + 1 - n)) / (horizon + 1))
 
 
+def stood(w: dict[str, Any], config: CompassGaitConfig) -> bool:
+    """Whether a walk of :func:`walk` ends standing upright: at rest on both feet with the
+    hip at least ``stand_height`` high (the test's ``stands``)."""
+    return w["at_rest"] and w["final_hip_height"] >= config.stand_height
+
+
 def walk_succeeded(w: dict[str, Any], config: CompassGaitConfig) -> bool:
     """The success test of one walk of :func:`walk`, by ``config.goal``: ``"walk"``, no
     fall, at least ``success_steps`` heel strikes and ``success_distance`` m up the
     slope; ``"stand"``, no fall and at rest at the end with the hip at least
     ``stand_height`` high."""
     if config.goal == "stand":
-        return not w["fell"] and w["at_rest"] and w["final_hip_height"] >= config.stand_height
+        return not w["fell"] and stood(w, config)
     return (
         not w["fell"]
         and w["num_steps"] >= config.success_steps
@@ -1597,9 +1604,11 @@ def evaluate_policy(
             "cost",
         )
     }
+    n_stands = 0
     for i in range(cfg.test_starts):
         w = walk(env, policy, cfg.test_seconds, seed=cfg.test_seed + i, swing_torque=swing_torque)
         ok = walk_succeeded(w, cfg)
+        n_stands += stood(w, cfg)
         out["distance"].append(w["distance"])
         out["steps"].append(w["num_steps"])
         out["fell"].append(w["fell"])
@@ -1615,12 +1624,7 @@ def evaluate_policy(
         **out,
         "successes": n_ok,
         "rests": int(sum(out["at_rest"])),
-        "stands": int(
-            sum(
-                r and h >= cfg.stand_height
-                for r, h in zip(out["at_rest"], out["final_hip_height"], strict=True)
-            )
-        ),
+        "stands": n_stands,
         "solved": n_ok >= cfg.success_min,
         "success_interval": list(success_interval(n_ok, cfg.test_starts)),
         "trajectory_cost": float(np.mean(out["cost"])),
