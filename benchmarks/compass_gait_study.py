@@ -119,6 +119,7 @@ def _ablation(out: str, studies: dict[str, dict], cfgs: dict[str, CompassGaitCon
             "final_hip_velocity_mean": float(np.mean(test["final_hip_velocity"])),
             "final_hip_velocity_per_start": test["final_hip_velocity"],
             "steps_per_start": test["steps"],
+            "starts": len(test["fell"]),
             "falls": int(sum(test["fell"])),
             "rests": test["rests"],
             "stands": test["stands"],
@@ -159,9 +160,10 @@ def main(argv: list[str] | None = None) -> int:
         overrides = parse_sets(args.overrides)
         overrides.setdefault("progress", "false")
         base = build_config(CompassGaitConfig, overrides)
+        base = dataclasses.replace(base, smoke=args.smoke or base.smoke, resume=args.resume)
+        base.validate()  # a bad combination of fields, before any study starts
     except ValueError as err:
         p.error(str(err))
-    base = dataclasses.replace(base, smoke=args.smoke or base.smoke, resume=args.resume)
     os.makedirs(args.out, exist_ok=True)
     settings = _settings(parts, base)
     studies: dict[str, dict] = {}
@@ -205,8 +207,8 @@ def main(argv: list[str] | None = None) -> int:
         for k, v in report["ablation"].items():
             print(
                 f"  ablation {k}: distance {v['distance_mean']:.2f} m, final hip velocity "
-                f"{v['final_hip_velocity_mean']:.2f} m/s, falls {v['falls']}/10, at rest "
-                f"{v['rests']}/10 ({v['stands']} upright)"
+                f"{v['final_hip_velocity_mean']:.2f} m/s, falls {v['falls']}/{v['starts']}, "
+                f"at rest {v['rests']}/{v['starts']} ({v['stands']} upright)"
             )
     return 0
 

@@ -97,6 +97,18 @@ def test_benchmarks_refuse_a_bad_set_with_a_usage_error(
     assert says in capsys.readouterr().err
 
 
+def test_compass_gait_study_refuses_fields_that_do_not_fit_together(
+    benchmark_script, capsys, tmp_path
+):
+    """Fields that parse but fail :meth:`CompassGaitConfig.validate` together are a
+    usage error before any study starts, not a traceback from inside the first one."""
+    mod = benchmark_script("compass_gait_study")
+    with pytest.raises(SystemExit) as exc:
+        mod.main(["--out", str(tmp_path / "out"), "--set", "test_starts=3"])
+    assert exc.value.code == 2
+    assert "success_min must be in [1, test_starts=3], got 9" in capsys.readouterr().err
+
+
 def test_registry_flags_reach_the_config(capsys):
     seen = {}
 
