@@ -62,12 +62,9 @@ def settings(sets: Sequence[str]) -> dict:
     return parse_fields(cg.CompassGaitConfig, parse_sets(sets))
 
 
-def first_start(job: tuple[int, str, int, tuple[str, ...]]) -> dict:
-    """One seed's first iterations under one arm: `[iteration, data (s), successes, objective]`."""
-    seed, arm, iterations, sets = job
-    torch.set_num_threads(1)
-    torch.set_default_dtype(torch.float64)  # as compass_gait.run does (the draw depends on it)
-    cfg = cg.CompassGaitConfig.from_preset(
+def job_config(seed: int, iterations: int, sets: Sequence[str]) -> cg.CompassGaitConfig:
+    """The configuration of one seed's run: the walk preset, these settings on top."""
+    return cg.CompassGaitConfig.from_preset(
         "walk",
         seed=seed,
         exploration=-0.75,
@@ -75,6 +72,14 @@ def first_start(job: tuple[int, str, int, tuple[str, ...]]) -> dict:
         progress=False,
         **settings(sets),
     ).effective()
+
+
+def first_start(job: tuple[int, str, int, tuple[str, ...]]) -> dict:
+    """One seed's first iterations under one arm: `[iteration, data (s), successes, objective]`."""
+    seed, arm, iterations, sets = job
+    torch.set_num_threads(1)
+    torch.set_default_dtype(torch.float64)  # as compass_gait.run does (the draw depends on it)
+    cfg = job_config(seed, iterations, sets)
     learner = cg.make_learner(cfg)
     g = policy_generator(seed, arm)
     if g is not None:
@@ -140,7 +145,10 @@ def main(argv: Sequence[str] | None = None) -> None:
     try:  # an unknown arm or a bad setting fails here, not in a worker
         for a in args.arms:
             policy_generator(0, a)
-        success_min = cg.CompassGaitConfig.from_preset("walk", **settings(args.set)).success_min
+        seeds = cg.parse_seeds(args.seeds)
+        cfg = job_config(seeds[0], args.iterations, args.set)
+        cfg.validate()  # fields that do not fit together
+        success_min = cfg.success_min
     except ValueError as err:
         ap.error(str(err))
     rows = []
@@ -151,7 +159,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     done = {(r["seed"], r["arm"]) for r in rows}
     jobs = [
         (s, a, args.iterations, tuple(args.set))
-        for s in cg.parse_seeds(args.seeds)
+        for s in seeds
         for a in args.arms
         if (s, a) not in done
     ]
@@ -161,8 +169,7 @@ def main(argv: Sequence[str] | None = None) -> None:
             rows.append(r)
             f.write(json.dumps(r) + "\n")
             f.flush()
-    seeds = set(cg.parse_seeds(args.seeds))
-    report([r for r in rows if r["seed"] in seeds], args.arms, success_min)
+    report([r for r in rows if r["seed"] in set(seeds)], args.arms, success_min)
 
 
 if __name__ == "__main__":

@@ -147,19 +147,20 @@ def main(argv=None):
     torch.set_num_threads(1)
     try:
         base = build_config(cg.CompassGaitConfig, parse_sets(args.set))
+        cfg = dataclasses.replace(
+            base,
+            coordinates=args.coordinates,
+            propagator="particles" if args.search == "cmaes" else args.propagator,
+            num_particles=args.particles,
+            horizon_seconds=args.horizon,
+            seed=args.seed,
+            progress=False,
+            policy_iterations=args.policy_iterations,
+            policy_max_evals=int(args.policy_iterations * 1.2),
+        )
+        cfg.validate()  # fields that do not fit together, before the reference walker runs
     except ValueError as err:
         p.error(str(err))
-    cfg = dataclasses.replace(
-        base,
-        coordinates=args.coordinates,
-        propagator="particles" if args.search == "cmaes" else args.propagator,
-        num_particles=args.particles,
-        horizon_seconds=args.horizon,
-        seed=args.seed,
-        progress=False,
-        policy_iterations=args.policy_iterations,
-        policy_max_evals=int(args.policy_iterations * 1.2),
-    )
     learner = cg.make_learner(cfg)
     rng = np.random.default_rng(args.seed)
     env = learner.env

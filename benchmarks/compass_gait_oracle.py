@@ -612,23 +612,10 @@ def main(argv=None) -> None:
 
     torch.set_default_dtype(torch.float64)
     torch.set_num_threads(1)
-    try:
-        base = build_config(cg.CompassGaitConfig, parse_sets(args.set))
-    except ValueError as err:
-        ap.error(str(err))
-    if args.objective_var is not None:
-        base = dataclasses.replace(base, search_initial_var=args.objective_var)
-    horizons = [float(h) for h in args.horizon.split(",")]
-    if base.guard_feature and not args.loop:
-        raise SystemExit("guard_feature is an input of the GP: use it with --loop")
-    rows: list[dict] = []
+    horizons: list[float] = []
 
-    def emit(row: dict) -> None:
-        rows.append(row)
-        print(json.dumps(row), flush=True)
-
-    for seed in cg.parse_seeds(args.seeds):
-        cfg = dataclasses.replace(
+    def seed_config(base: cg.CompassGaitConfig, seed: int) -> cg.CompassGaitConfig:
+        return dataclasses.replace(
             base,
             seed=seed,
             coordinates=args.coordinates if args.loop else "stance_swing",
@@ -637,6 +624,27 @@ def main(argv=None) -> None:
             horizon_seconds=horizons[0],
             progress=False,
         )
+
+    try:
+        horizons += [float(h) for h in args.horizon.split(",")]
+        base = build_config(cg.CompassGaitConfig, parse_sets(args.set))
+        if args.objective_var is not None:
+            base = dataclasses.replace(base, search_initial_var=args.objective_var)
+        seeds = cg.parse_seeds(args.seeds)
+        # fields that do not fit together, before any seed runs
+        seed_config(base, seeds[0]).validate()
+    except ValueError as err:
+        ap.error(str(err))
+    if base.guard_feature and not args.loop:
+        raise SystemExit("guard_feature is an input of the GP: use it with --loop")
+    rows: list[dict] = []
+
+    def emit(row: dict) -> None:
+        rows.append(row)
+        print(json.dumps(row), flush=True)
+
+    for seed in seeds:
+        cfg = seed_config(base, seed)
         if args.loop:
             out = os.path.join(args.out, f"seed_{seed}") if args.out else None
             loop = cmaes_loop(

@@ -97,14 +97,26 @@ def test_benchmarks_refuse_a_bad_set_with_a_usage_error(
     assert says in capsys.readouterr().err
 
 
-def test_compass_gait_study_refuses_fields_that_do_not_fit_together(
-    benchmark_script, capsys, tmp_path
+@pytest.mark.parametrize(
+    "script",
+    [
+        "compass_gait_study",
+        "compass_gait_model_bias",
+        "compass_gait_oracle",
+        "compass_gait_first_starts",
+    ],
+)
+def test_benchmarks_refuse_fields_that_do_not_fit_together(
+    benchmark_script, capsys, tmp_path, script
 ):
     """Fields that parse but fail :meth:`CompassGaitConfig.validate` together are a
-    usage error before any study starts, not a traceback from inside the first one."""
-    mod = benchmark_script("compass_gait_study")
+    usage error before anything runs, not a traceback from inside the first run (or a
+    worker)."""
+    mod = benchmark_script(script)
+    out = str(tmp_path / ("out.jsonl" if script == "compass_gait_first_starts" else "out"))
+    argv = ["--out", out] if script in ("compass_gait_study", "compass_gait_first_starts") else []
     with pytest.raises(SystemExit) as exc:
-        mod.main(["--out", str(tmp_path / "out"), "--set", "test_starts=3"])
+        mod.main([*argv, "--set", "test_starts=3"])
     assert exc.value.code == 2
     assert "success_min must be in [1, test_starts=3], got 9" in capsys.readouterr().err
 
