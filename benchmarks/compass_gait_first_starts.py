@@ -169,7 +169,8 @@ def main(argv: Sequence[str] | None = None) -> None:
             rows.append(r)
             f.write(json.dumps(r) + "\n")
             f.flush()
-    report([r for r in rows if r["seed"] in set(seeds)], args.arms, success_min)
+    wanted = set(seeds)
+    report([r for r in rows if r["seed"] in wanted], args.arms, success_min)
 
 
 if __name__ == "__main__":

@@ -612,27 +612,21 @@ def main(argv=None) -> None:
 
     torch.set_default_dtype(torch.float64)
     torch.set_num_threads(1)
-    horizons: list[float] = []
-
-    def seed_config(base: cg.CompassGaitConfig, seed: int) -> cg.CompassGaitConfig:
-        return dataclasses.replace(
+    try:
+        horizons = [float(h) for h in args.horizon.split(",")]
+        base = build_config(cg.CompassGaitConfig, parse_sets(args.set))
+        if args.objective_var is not None:
+            base = dataclasses.replace(base, search_initial_var=args.objective_var)
+        base = dataclasses.replace(
             base,
-            seed=seed,
             coordinates=args.coordinates if args.loop else "stance_swing",
             propagator="particles",
             num_particles=args.particles,
             horizon_seconds=horizons[0],
             progress=False,
         )
-
-    try:
-        horizons += [float(h) for h in args.horizon.split(",")]
-        base = build_config(cg.CompassGaitConfig, parse_sets(args.set))
-        if args.objective_var is not None:
-            base = dataclasses.replace(base, search_initial_var=args.objective_var)
+        base.validate()  # fields that do not fit together, before any seed runs
         seeds = cg.parse_seeds(args.seeds)
-        # fields that do not fit together, before any seed runs
-        seed_config(base, seeds[0]).validate()
     except ValueError as err:
         ap.error(str(err))
     if base.guard_feature and not args.loop:
@@ -644,7 +638,7 @@ def main(argv=None) -> None:
         print(json.dumps(row), flush=True)
 
     for seed in seeds:
-        cfg = seed_config(base, seed)
+        cfg = dataclasses.replace(base, seed=seed)
         if args.loop:
             out = os.path.join(args.out, f"seed_{seed}") if args.out else None
             loop = cmaes_loop(
