@@ -280,6 +280,7 @@ def test_parse_seeds_and_bad_config():
         ("max_data_seconds", math.inf),
         ("initial_random_torque", 0.0),
         ("initial_random_torque", 25.0),
+        ("initial_random_hold_seconds", -0.1),
     ):
         with pytest.raises(ValueError, match=field):
             CompassGaitConfig(**{field: value}).validate()
@@ -336,6 +337,10 @@ def test_growing_horizon_and_exploration_settings_reach_the_learner():
     assert weak.config.random_action_scale == 0.25
     weak.initial_data()
     assert 0 < max(e.actions.abs().max() for e in weak.episodes) <= 5.0
+    # a torque held over control periods: 0 (the default) draws every period
+    assert fixed.config.random_action_hold == 1
+    held = cg.make_learner(CompassGaitConfig(initial_random_hold_seconds=0.3, progress=False))
+    assert held.config.random_action_hold == 3
 
 
 def test_search_initial_var_widens_only_the_objectives_start():

@@ -703,8 +703,38 @@ def test_fresh_policy_with_new_data_is_a_new_start(tmp_path):
     resumed = make_learner(env=Fence(0.2), **kw).resume(tmp_path)
     assert resumed.data_start == start
     torch.testing.assert_close(resumed.dataset()[0], X)
-    with pytest.raises(ValueError, match="fresh_policy_data must be 'keep' or 'new'"):
+    with pytest.raises(ValueError, match="fresh_policy_data must be 'keep', 'new' or 'random'"):
         PILCOConfig(fresh_policy_data="drop").validate()
+
+
+def test_fresh_policy_on_the_random_data_forgets_the_earlier_trials(tmp_path):
+    """``fresh_policy_data="random"``: after a fresh draw the GP learns from the random
+    rollouts and the trials from the draw on, with no new random rollouts; every episode
+    still counts as data, and a resumed run keeps where the kept trials start."""
+    kw = dict(fresh_policy_after=1, fresh_policy_data="random", initial_horizon=4, **_QUICK)
+    kw["horizon_increment"] = 2
+    learner = make_learner(env=Fence(0.2), **kw)
+    learner.learn(4, checkpoint_dir=tmp_path)
+    fresh = [r["fresh_policy"] for r in learner.records]
+    assert fresh == _expected_fresh([r["trial_lasted"] for r in learner.records], 1)
+    assert any(fresh)
+    k = max(i for i, f in enumerate(fresh) if f)  # the last draw, before iteration k + 1
+    start = learner.records[k]["trials_start"]
+    R = learner.config.initial_rollouts
+    assert learner.trials_start == start == R + k  # the random rollouts, then k trials
+    assert sum(e.random for e in learner.episodes) == R  # no new random rollouts
+    kept = learner.episodes[:R] + learner.episodes[start:]
+    assert [id(e) for e in learner.gp_episodes()] == [id(e) for e in kept]
+    X, _ = learner.dataset()
+    assert X.shape[0] == sum(e.num_steps for e in kept)
+    assert learner.records[k]["num_data"] == sum(e.num_steps for e in learner.episodes[:R])
+    assert learner.data_seconds == pytest.approx(sum(e.num_steps for e in learner.episodes) * 0.1)
+    assert learner.records[k]["horizon"] == 4  # back to the initial horizon
+    # the draw's GP is the first iteration's: the same data and a fit from scratch
+    assert learner.records[k]["num_data"] == learner.records[0]["num_data"]
+    resumed = make_learner(env=Fence(0.2), **kw).resume(tmp_path)
+    assert resumed.trials_start == start
+    torch.testing.assert_close(resumed.dataset()[0], X)
 
 
 def test_a_new_start_given_a_first_starts_generator_and_policy_repeats_it():
@@ -1205,6 +1235,27 @@ def test_random_action_scale_shrinks_the_random_actions_about_the_centre():
     for bad in (0, -0.5, 1.5, float("nan")):
         with pytest.raises(ValueError, match="random_action_scale must be in"):
             PILCOConfig(random_action_scale=bad).validate()
+
+
+def test_random_action_hold_holds_each_draw_for_that_many_steps():
+    """``random_action_hold = h``: a new uniform draw every ``h`` steps, the draws those
+    of ``h = 1`` in order (one per block), and the policy's actions unaffected."""
+    every = make_learner(seed=3).rollout(400, random=True, seed=1).actions
+    for h in (2, 5):
+        held = make_learner(seed=3, random_action_hold=h).rollout(400, random=True, seed=1)
+        a = held.actions
+        assert a.shape == every.shape
+        blocks = a.reshape(-1, h, a.shape[-1])
+        assert torch.equal(blocks, blocks[:, :1].expand_as(blocks))
+        # the loop's generator draws once per block, so the blocks get the first draws
+        torch.testing.assert_close(blocks[:, 0], every[: blocks.shape[0]], rtol=0, atol=0)
+    pol = make_learner(seed=3).rollout(50, seed=1).actions
+    torch.testing.assert_close(
+        make_learner(seed=3, random_action_hold=4).rollout(50, seed=1).actions, pol
+    )
+    for bad in (0, -1, 1.5, True):
+        with pytest.raises(ValueError, match="random_action_hold must be an integer"):
+            PILCOConfig(random_action_hold=bad).validate()
 
 
 # -- the recording -----------------------------------------------------------------------------

@@ -131,6 +131,9 @@ class PILCOConfig:
         initial_rollout_steps: their length in steps (default: the horizon).
         random_action_scale: ``s`` in ``(0, 1]``: the random actions are uniform on the
             action space shrunk about its centre by ``s`` (1: the whole space).
+        random_action_hold: each random action is held for this many steps
+            (piecewise-constant random actions; 1: a new draw every step): a held
+            action pushes harder than white noise of the same bound.
         optimizer: ``"lbfgs"`` (strong-Wolfe line search), ``"adam"``, or
             ``"cmaes"``: separable CMA-ES (the optional ``cma`` package), no
             gradients, on the particle objective (:meth:`PILCO.population_objective`;
@@ -253,7 +256,12 @@ class PILCOConfig:
             GP (hyper-parameters from scratch) sees only the episodes from them on; the
             horizon returns to ``initial_horizon`` and the best trial is forgotten.
             The earlier episodes stay in :attr:`PILCO.episodes` and in
-            :attr:`PILCO.data_seconds`, which counts all interaction.
+            :attr:`PILCO.data_seconds`, which counts all interaction. ``"random"``: the
+            GP (hyper-parameters from scratch) sees the random-action episodes so far
+            and the trials from the draw on, not the trials of earlier draws; the
+            horizon and best trial are reset as for ``"new"``, and no new random
+            rollouts are made: each draw searches on the first iteration's model, at
+            the cost of its own trials only.
         crash_retries: after a numerical failure of the optimisation, continue this
             many times from the best point so far with a fresh optimiser (half the
             step each time) while evaluations are left.
@@ -293,6 +301,7 @@ class PILCOConfig:
     initial_rollouts: int = 1
     initial_rollout_steps: int | None = None
     random_action_scale: float = 1.0
+    random_action_hold: int = 1
     optimizer: str = "lbfgs"
     policy_iterations: int = 100
     policy_max_evals: int | None = None
@@ -391,9 +400,13 @@ class PILCOConfig:
         s = self.random_action_scale
         if not (isinstance(s, (int, float)) and math.isfinite(s) and 0 < s <= 1):
             raise ValueError(f"random_action_scale must be in (0, 1], got {s!r}")
-        if self.fresh_policy_data not in ("keep", "new"):
+        h = self.random_action_hold
+        if not (isinstance(h, int) and not isinstance(h, bool) and h >= 1):
+            raise ValueError(f"random_action_hold must be an integer >= 1, got {h!r}")
+        if self.fresh_policy_data not in ("keep", "new", "random"):
             raise ValueError(
-                f"fresh_policy_data must be 'keep' or 'new', got {self.fresh_policy_data!r}"
+                "fresh_policy_data must be 'keep', 'new' or 'random', got "
+                f"{self.fresh_policy_data!r}"
             )
         if self.crash_retries < 0:
             raise ValueError(f"crash_retries must be non-negative, got {self.crash_retries}")
@@ -686,8 +699,10 @@ class PILCO:
         # 3. the state of the loop
         self.rng = np.random.default_rng(self.config.seed)
         self.episodes: list[Episode] = []
-        # the GP's data are episodes[data_start:] (a new start, fresh_policy_data="new")
+        # the GP's data are episodes[data_start:] (a new start, fresh_policy_data="new"),
+        # less the trials before trials_start (fresh_policy_data="random")
         self.data_start = 0
+        self.trials_start = 0
         self.records: list[dict[str, Any]] = []
         self.model: GPDynamicsModel | None = None
         # the fits of earlier iterations, newest first (config.objective_models)
@@ -739,15 +754,24 @@ class PILCO:
         """Seconds of interaction so far (transitions times ``dt``)."""
         return self.num_transitions * self.dt
 
+    def gp_episodes(self) -> list[Episode]:
+        """The episodes the GP learns from: those from :attr:`data_start` on, less the
+        policy trials before :attr:`trials_start` (``config.fresh_policy_data``)."""
+        return [
+            e
+            for i, e in enumerate(self.episodes)
+            if i >= self.data_start and (e.random or i >= self.trials_start)
+        ]
+
     def dataset(self) -> tuple[Tensor, Tensor]:
-        """The GP's training data from all episodes (since :attr:`data_start`).
+        """The GP's training data from :meth:`gp_episodes`.
 
         Returns:
             ``(inputs, targets)``: `n x (P+F)` rows ``[z(x_t); u_t]`` (`n x (P+1+F)`
             rows ``[z(x_t); e_t; u_t]`` with events) and `n x D`
             differences ``x_{t+1} - x_t`` (``x_{t+1}`` in the ``absolute_targets``).
         """
-        episodes = self.episodes[self.data_start :]
+        episodes = self.gp_episodes()
         if not episodes:
             raise RuntimeError("no data yet: run the initial rollouts first")
         xs = torch.cat([e.states[:-1] for e in episodes])
@@ -783,7 +807,8 @@ class PILCO:
         Args:
             steps: the most steps (fewer if the episode terminates or is truncated).
             random: uniform random actions in the action space (shrunk about its centre
-                by ``config.random_action_scale``) instead of the policy.
+                by ``config.random_action_scale``, each held for
+                ``config.random_action_hold`` steps) instead of the policy.
             seed: the reset seed (drawn from the loop's generator if omitted).
 
         Returns:
@@ -805,11 +830,12 @@ class PILCO:
         if has_true:
             true_states.append(np.asarray(info[key], np.float64))
         event_key, events = self.config.event_key, []
-        for _ in range(steps):
-            if random:
-                a = self.rng.uniform(low, high)
-            else:
+        hold = self.config.random_action_hold
+        for k in range(steps):
+            if not random:
                 a = self._policy_action(states[-1])
+            elif k % hold == 0:  # a new draw every `hold` steps, held in between
+                a = self.rng.uniform(low, high)
             a = np.clip(np.asarray(a, np.float64).reshape(self.action_dim), low, high)
             obs, _, terminated, truncated, info = self.env.step(a.astype(space.dtype))
             actions.append(a)
@@ -973,7 +999,9 @@ class PILCO:
         """The index in :attr:`episodes` of the trial ``start_states`` takes."""
         if self.config.start_states_from == "longest_trial":
             trials = [
-                i for i, e in enumerate(self.episodes) if not e.random and i >= self.data_start
+                i
+                for i, e in enumerate(self.episodes)
+                if not e.random and i >= max(self.data_start, self.trials_start)
             ]
             return max(trials, key=lambda i: (self.episodes[i].num_steps, i))
         return int(self.best_trial.get("episode", -1))  # type: ignore[union-attr]
@@ -1406,8 +1434,10 @@ class PILCO:
         fresh = self._fresh_policy_due()
         if fresh and self.config.fresh_policy_data == "new":
             self._new_start()
+        elif fresh and self.config.fresh_policy_data == "random":
+            self._random_data_start()
         data_before = self.data_seconds
-        n_data = sum(e.num_steps for e in self.episodes[self.data_start :])
+        n_data = sum(e.num_steps for e in self.gp_episodes())
         # 1. model
         t_fit = time.perf_counter()
         self.fit_model()
@@ -1469,6 +1499,7 @@ class PILCO:
             # the first episode the GP learnt from (config.fresh_policy_data)
             "fresh_policy": fresh,
             "data_start": self.data_start,
+            "trials_start": self.trials_start,
             "trial_lasted": lasted,
             # the steps of the trial (start_states_from) whose states joined p(x_0) in
             # the objective, that trial's episode, and its iteration (best_trial)
@@ -1548,6 +1579,20 @@ class PILCO:
             self.iteration + 1,
             self.config.initial_rollouts,
             self.data_start,
+        )
+
+    def _random_data_start(self) -> None:
+        """``fresh_policy_data="random"``: the GP forgets the trials so far and learns
+        from the random-action episodes (hyper-parameters from scratch); the initial
+        horizon, no best trial."""
+        self.horizon = self._first_horizon()
+        self.trials_start = len(self.episodes)
+        self.model, self.past_models, self.best_trial = None, [], None
+        logger.info(
+            "iteration %d: the GP learns from the random rollouts and the trials from "
+            "episode %d on",
+            self.iteration + 1,
+            self.trials_start,
         )
 
     def _draw_random_policy(self, g: torch.Generator) -> None:
@@ -1720,6 +1765,7 @@ class PILCO:
             "event_input": self.has_events,
             "episodes": [e.to_dict() for e in self.episodes],
             "data_start": self.data_start,
+            "trials_start": self.trials_start,
             "records": self.records,
             "policy": self.policy.state_dict(),
             "model": None if self.model is None else self.model.state_dict(),
@@ -1768,6 +1814,7 @@ class PILCO:
         self.horizon = int(state["horizon"])
         self.episodes = [Episode(**e) for e in state["episodes"]]
         self.data_start = int(state.get("data_start", 0))  # none before fresh_policy_data
+        self.trials_start = int(state.get("trials_start", 0))  # none before "random"
         self.records = list(state["records"])
         self.policy.load_state_dict(state["policy"])
         self.best_trial = state.get("best_trial")  # none before warm_start existed

@@ -234,6 +234,8 @@ class CompassGaitConfig:
         initial_random_seconds: their length (s; shorter if the walker falls).
         initial_random_torque: their torques are uniform on ``[-a, a]`` N m, ``a`` this
             value (at most the actuator's 20 N m; ``PILCOConfig.random_action_scale``).
+        initial_random_hold_seconds: each random torque is held this long (s, rounded to
+            control periods; 0: a new torque every period). ``PILCOConfig.random_action_hold``.
         initial_mean: ``mu_0`` in the env's coordinates (left leg in stance, where both
             coordinate systems agree).
         initial_var: ``Sigma_0 = initial_var * I``.
@@ -323,9 +325,11 @@ class CompassGaitConfig:
         fresh_policy_after: ``K``: a new standard-normal draw of the policy, as the
             first one, before the search after ``K`` trials in a row since its last draw
             that fell within the horizon (``PILCOConfig.fresh_policy_after``; 0: never).
-        fresh_policy_data: ``"keep"`` (the GP keeps all data after a fresh draw) or
-            ``"new"`` (a new start: new random torques, and the GP learns from them on;
-            ``PILCOConfig.fresh_policy_data``). All interaction counts as data.
+        fresh_policy_data: ``"keep"`` (the GP keeps all data after a fresh draw),
+            ``"new"`` (a new start: new random torques, and the GP learns from them on)
+            or ``"random"`` (the GP learns from the random torques so far and the trials
+            from the draw on; ``PILCOConfig.fresh_policy_data``). All interaction counts
+            as data.
         fit_max_iter: GP fitting iterations.
         max_leg_angle: fall threshold of a leg's angle from the vertical (rad).
         toe_off_impulse: the trailing leg's push-off at every heel strike (N s, along the
@@ -414,6 +418,7 @@ class CompassGaitConfig:
     initial_random_rollouts: int = 2
     initial_random_seconds: float = 1.0
     initial_random_torque: float = 20.0
+    initial_random_hold_seconds: float = 0.0
     initial_mean: tuple[float, ...] = INITIAL_MEAN
     initial_var: float = 1e-4
     search_initial_var: float = 0.0
@@ -569,6 +574,7 @@ class CompassGaitConfig:
             "initial_horizon_seconds",
             "horizon_increment_seconds",
             "trial_extra_seconds",
+            "initial_random_hold_seconds",
             "search_initial_var",
         ):
             value = getattr(self, name)
@@ -1220,6 +1226,7 @@ def make_learner(config: CompassGaitConfig):
         initial_rollouts=cfg.initial_random_rollouts,
         initial_rollout_steps=max(1, cfg.steps(cfg.initial_random_seconds)),
         random_action_scale=cfg.initial_random_torque / env.params.max_torque,
+        random_action_hold=max(1, cfg.steps(cfg.initial_random_hold_seconds)),
         optimizer=cfg.optimizer,
         adam_lr=cfg.adam_lr,
         cmaes_generations=cfg.cmaes_generations,
