@@ -675,18 +675,26 @@ def test_fresh_policy_after_trials_that_fall_short(tmp_path):
               PILCOConfig(fresh_policy_after=2))  # fmt: skip
 
 
+def _draw_after_every_fall(data: str, iterations: int, tmp_path):
+    """A learner with ``fresh_policy_after=1`` and ``fresh_policy_data=data`` run for
+    ``iterations`` on the fence (checkpointed in ``tmp_path``): ``(learner, its config
+    fields, the records' fresh flags, k)``, ``k`` the record index of the last draw (before
+    iteration ``k + 1``)."""
+    kw = dict(fresh_policy_after=1, fresh_policy_data=data, initial_horizon=4, **_QUICK)
+    kw["horizon_increment"] = 2
+    learner = make_learner(env=Fence(0.2), **kw)
+    learner.learn(iterations, checkpoint_dir=tmp_path)
+    fresh = [r["fresh_policy"] for r in learner.records]
+    assert fresh == _expected_fresh([r["trial_lasted"] for r in learner.records], 1)
+    assert any(fresh)
+    return learner, kw, fresh, max(i for i, f in enumerate(fresh) if f)
+
+
 def test_fresh_policy_with_new_data_is_a_new_start(tmp_path):
     """``fresh_policy_data="new"``: the fresh draw comes with new random rollouts, and the
     GP learns from them on; every episode still counts as data, and a resumed run keeps
     where the GP's data start."""
-    kw = dict(fresh_policy_after=1, fresh_policy_data="new", initial_horizon=4, **_QUICK)
-    kw["horizon_increment"] = 2
-    learner = make_learner(env=Fence(0.2), **kw)
-    learner.learn(3, checkpoint_dir=tmp_path)
-    fresh = [r["fresh_policy"] for r in learner.records]
-    assert fresh == _expected_fresh([r["trial_lasted"] for r in learner.records], 1)
-    assert any(fresh)
-    k = max(i for i, f in enumerate(fresh) if f)  # the last new start, before iteration k + 1
+    learner, kw, fresh, k = _draw_after_every_fall("new", 3, tmp_path)  # k: the last new start
     start = learner.records[k]["data_start"]
     assert learner.data_start == start > 0 and learner.episodes[start].random
     R = learner.config.initial_rollouts
@@ -711,14 +719,7 @@ def test_fresh_policy_on_the_random_data_forgets_the_earlier_trials(tmp_path):
     """``fresh_policy_data="random"``: after a fresh draw the GP learns from the random
     rollouts and the trials from the draw on, with no new random rollouts; every episode
     still counts as data, and a resumed run keeps where the kept trials start."""
-    kw = dict(fresh_policy_after=1, fresh_policy_data="random", initial_horizon=4, **_QUICK)
-    kw["horizon_increment"] = 2
-    learner = make_learner(env=Fence(0.2), **kw)
-    learner.learn(4, checkpoint_dir=tmp_path)
-    fresh = [r["fresh_policy"] for r in learner.records]
-    assert fresh == _expected_fresh([r["trial_lasted"] for r in learner.records], 1)
-    assert any(fresh)
-    k = max(i for i, f in enumerate(fresh) if f)  # the last draw, before iteration k + 1
+    learner, kw, _, k = _draw_after_every_fall("random", 4, tmp_path)  # k: the last draw
     start = learner.records[k]["trials_start"]
     R = learner.config.initial_rollouts
     assert learner.trials_start == start == R + k  # the random rollouts, then k trials
