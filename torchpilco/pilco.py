@@ -754,14 +754,19 @@ class PILCO:
         """Seconds of interaction so far (transitions times ``dt``)."""
         return self.num_transitions * self.dt
 
-    def gp_episodes(self) -> list[Episode]:
-        """The episodes the GP learns from: those from :attr:`data_start` on, less the
-        policy trials before :attr:`trials_start` (``config.fresh_policy_data``)."""
+    def gp_episode_indices(self) -> list[int]:
+        """The indices in :attr:`episodes` of those the GP learns from: from
+        :attr:`data_start` on, less the policy trials before :attr:`trials_start`
+        (``config.fresh_policy_data``)."""
         return [
-            e
+            i
             for i, e in enumerate(self.episodes)
             if i >= self.data_start and (e.random or i >= self.trials_start)
         ]
+
+    def gp_episodes(self) -> list[Episode]:
+        """The episodes the GP learns from (:meth:`gp_episode_indices`)."""
+        return [self.episodes[i] for i in self.gp_episode_indices()]
 
     def dataset(self) -> tuple[Tensor, Tensor]:
         """The GP's training data from :meth:`gp_episodes`.
@@ -998,11 +1003,7 @@ class PILCO:
     def _start_states_episode(self) -> int:
         """The index in :attr:`episodes` of the trial ``start_states`` takes."""
         if self.config.start_states_from == "longest_trial":
-            trials = [
-                i
-                for i, e in enumerate(self.episodes)
-                if not e.random and i >= max(self.data_start, self.trials_start)
-            ]
+            trials = [i for i in self.gp_episode_indices() if not self.episodes[i].random]
             return max(trials, key=lambda i: (self.episodes[i].num_steps, i))
         return int(self.best_trial.get("episode", -1))  # type: ignore[union-attr]
 
@@ -1567,12 +1568,17 @@ class PILCO:
         """The horizon of the first iterations: ``initial_horizon``, at most ``max_horizon``."""
         return min(self.config.initial_horizon or self.max_horizon, self.max_horizon)
 
+    def _reset_search(self) -> None:
+        """What a fresh draw with other data resets (``fresh_policy_data`` ``"new"`` or
+        ``"random"``): the initial horizon, a GP fitted from scratch, no best trial."""
+        self.horizon = self._first_horizon()
+        self.model, self.past_models, self.best_trial = None, [], None
+
     def _new_start(self) -> None:
         """A new start of the learner (``fresh_policy_data="new"``): new random
         rollouts from the initial horizon, a GP of them alone, no best trial."""
-        self.horizon = self._first_horizon()
+        self._reset_search()
         self.data_start = len(self.episodes)
-        self.model, self.past_models, self.best_trial = None, [], None
         self.initial_data()
         logger.info(
             "iteration %d: a new start: %d random rollout(s); the GP learns from episode %d on",
@@ -1585,9 +1591,8 @@ class PILCO:
         """``fresh_policy_data="random"``: the GP forgets the trials so far and learns
         from the random-action episodes (hyper-parameters from scratch); the initial
         horizon, no best trial."""
-        self.horizon = self._first_horizon()
+        self._reset_search()
         self.trials_start = len(self.episodes)
-        self.model, self.past_models, self.best_trial = None, [], None
         logger.info(
             "iteration %d: the GP learns from the random rollouts and the trials from "
             "episode %d on",
