@@ -20,6 +20,7 @@ Usage::
     python benchmarks/compass_gait_gp_accuracy.py --dt 0.1,0.05
     python benchmarks/compass_gait_gp_accuracy.py --dt 0.1,0.05 --coordinates stance_swing
     python benchmarks/compass_gait_gp_accuracy.py --dt 0.1 --coordinates stance_swing --guard-feature
+    python benchmarks/compass_gait_gp_accuracy.py --dt 0.1 --mean zero,linear --train-seconds 3
 """
 
 from __future__ import annotations
@@ -54,7 +55,9 @@ def transitions(env, seconds: float, first_seed: int, dt: float, rng: np.random.
     return np.vstack(X), np.vstack(Y), np.concatenate(strike)
 
 
-def measure(dt: float, coordinates: str, train_seconds: float, seed: int, guard=False) -> dict:
+def measure(
+    dt: float, coordinates: str, train_seconds: float, seed: int, guard=False, mean="zero"
+) -> dict:
     cfg = cg.CompassGaitConfig(dt=dt, coordinates=coordinates, progress=False)
     env = cg.make_env(cfg)
     # separate noise streams: the held-out set does not depend on the amount of training data
@@ -70,7 +73,7 @@ def measure(dt: float, coordinates: str, train_seconds: float, seed: int, guard=
             np.hstack([aug.points(torch.as_tensor(X[:, :4])).numpy(), X[:, 4:]]) for X in (Xtr, Xte)
         )
     t0 = time.perf_counter()
-    model = GPDynamicsModel(torch.as_tensor(Xtr), torch.as_tensor(Ytr))
+    model = GPDynamicsModel(torch.as_tensor(Xtr), torch.as_tensor(Ytr), mean=mean)
     model.fit(FitConfig(max_iter=cfg.fit_max_iter))  # the experiment's fit
     fit_s = time.perf_counter() - t0
     with torch.no_grad():
@@ -100,6 +103,7 @@ def main(argv=None) -> None:
         action="store_true",
         help="stance/swing: the GP also sees the heel-strike guard (the experiment's guard_feature)",
     )
+    p.add_argument("--mean", default="zero", help="comma-separated GP prior means (zero, linear)")
     args = p.parse_args(argv)
     if args.guard_feature and args.coordinates != "stance_swing":
         raise SystemExit("--guard-feature needs --coordinates stance_swing")
@@ -111,20 +115,23 @@ def main(argv=None) -> None:
         "reference walks; held out: 30 s"
     )
     print(
-        f"{'dt':>5} {'n':>5} {'strikes':>8} {'kind':>7}  "
+        f"{'mean':>6} {'dt':>5} {'n':>5} {'strikes':>8} {'kind':>7}  "
         + " ".join(f"{'d(' + x + ')':>9}" for x in names)
     )
     for dt in (float(v) for v in args.dt.split(",")):
-        r = measure(dt, args.coordinates, args.train_seconds, args.seed, args.guard_feature)
-        for kind, v in r["rmse"].items():
-            print(
-                f"{dt:>5g} {r['n']:>5d} {r['strike_fraction']:>8.3f} {kind:>7}  "
-                + " ".join(f"{x:>9.3f}" for x in v)
+        for mean in args.mean.split(","):
+            r = measure(
+                dt, args.coordinates, args.train_seconds, args.seed, args.guard_feature, mean
             )
-        print(
-            f"{'':>5} {'':>5} {'':>8} {'median':>7}  "
-            + " ".join(f"{x:>9.3f}" for x in r["median_smooth"])
-        )
+            for kind, v in r["rmse"].items():
+                print(
+                    f"{mean:>6} {dt:>5g} {r['n']:>5d} {r['strike_fraction']:>8.3f} {kind:>7}  "
+                    + " ".join(f"{x:>9.3f}" for x in v)
+                )
+            print(
+                f"{'':>6} {'':>5} {'':>5} {'':>8} {'median':>7}  "
+                + " ".join(f"{x:>9.3f}" for x in r["median_smooth"])
+            )
 
 
 if __name__ == "__main__":

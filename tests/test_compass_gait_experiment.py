@@ -281,6 +281,7 @@ def test_parse_seeds_and_bad_config():
         ("initial_random_torque", 0.0),
         ("initial_random_torque", 25.0),
         ("initial_random_hold_seconds", -0.1),
+        ("gp_mean", "constant"),
     ):
         with pytest.raises(ValueError, match=field):
             CompassGaitConfig(**{field: value}).validate()
@@ -341,6 +342,9 @@ def test_growing_horizon_and_exploration_settings_reach_the_learner():
     assert fixed.config.random_action_hold == 1
     held = cg.make_learner(CompassGaitConfig(initial_random_hold_seconds=0.3, progress=False))
     assert held.config.random_action_hold == 3
+    # the GP's prior mean
+    assert fixed.config.gp_mean == "zero"
+    assert cg.make_learner(CompassGaitConfig(gp_mean="linear")).config.gp_mean == "linear"
 
 
 def test_search_initial_var_widens_only_the_objectives_start():

@@ -310,3 +310,66 @@ def test_subnormal_benchmark_runs_and_agrees(benchmark_script):
     assert r["tiny_iK"] > 0.01 and r["subnormal_kiK"] > 0  # the case it is about
     assert r["subnormal_kiK_flushed"] == 0
     assert r["max_diff_mean"] < 1e-14 and r["max_diff_var"] < 1e-14
+
+
+# -- the linear prior mean ------------------------------------------------------------------
+def _linear_data(n=40, seed=0):
+    """Targets with a strong linear trend and a small nonlinear residual."""
+    g = torch.Generator().manual_seed(seed)
+    X = torch.randn(n, 3, generator=g)
+    Y = torch.stack(
+        [2.0 * X[:, 0] - X[:, 1] + 0.5 + 0.2 * torch.sin(2 * X[:, 2]), 0.3 * X[:, 2] - 1.0], -1
+    )
+    return X, Y + 0.01 * torch.randn(n, 2, generator=g)
+
+
+def test_linear_mean_posterior_matches_gpytorch_prediction():
+    X, Y = _linear_data()
+    # target 1 sees only input 2: its weights on 0 and 1 stay zero
+    model = tp.GPDynamicsModel(X, Y, mean="linear", features=[[0, 1, 2], [2]])
+    model.fit(max_iter=40)
+    W, b = model.linear_mean
+    assert W[1, :2].abs().max() == 0 and W.shape == (2, 3) and b.shape == (2,)
+    Xs = torch.randn(7, 3, dtype=torch.float64)
+    mean, var = model.posterior(Xs)
+    with (
+        torch.no_grad(),
+        gpytorch.settings.fast_computations(False, False, False),
+        gpytorch.settings.max_cholesky_size(10_000),
+    ):
+        out = model.gp(model._masked(Xs))
+    torch.testing.assert_close(mean, out.mean.mT, rtol=1e-6, atol=1e-8)
+    torch.testing.assert_close(var, out.variance.mT, rtol=1e-5, atol=1e-8)
+    assert "mean='linear'" in repr(model)
+
+
+def test_linear_mean_starts_at_least_squares_and_extrapolates_the_trend():
+    X, Y = _linear_data()
+    model = tp.GPDynamicsModel(X, Y, mean="linear")
+    # 1. before the fit: W, b are each target's least-squares line
+    A = torch.cat([X, torch.ones(len(X), 1)], -1)
+    coef = torch.linalg.lstsq(A, Y).solution  # (D + 1) x E
+    W, b = model.linear_mean
+    torch.testing.assert_close(W, coef[:3].mT, rtol=1e-4, atol=1e-5)
+    torch.testing.assert_close(b, coef[3], rtol=1e-4, atol=1e-5)
+    # ... and the kernel's scales start at the residual's spread, not the targets'
+    assert (model.signal_var < Y.var(0) / 10).all()
+    # 2. far from the data the zero mean predicts no change, the linear one the trend
+    model.fit(max_iter=40)
+    zero = tp.GPDynamicsModel(X, Y)
+    zero.fit(max_iter=40)
+    far = torch.tensor([[30.0, -30.0, 0.0]], dtype=torch.float64)
+    trend = torch.tensor([[2 * 30.0 + 30.0 + 0.5, -1.0]], dtype=torch.float64)
+    lin_mean, _ = model.posterior(far)
+    zero_mean, _ = zero.posterior(far)
+    assert (lin_mean - trend).abs().max() < 1.0
+    assert (zero_mean - trend).abs()[0, 0] > 45
+    # 3. re-initialising (refit_from_scratch) starts from least squares again
+    model.initialize_hyperparameters()
+    torch.testing.assert_close(model.linear_mean[0], coef[:3].mT, rtol=1e-4, atol=1e-5)
+
+
+def test_unknown_mean_is_refused():
+    X, Y = _linear_data()
+    with pytest.raises(ValueError, match="mean must be one of"):
+        tp.GPDynamicsModel(X, Y, mean="constant")

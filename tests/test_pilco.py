@@ -1507,3 +1507,33 @@ def test_cmaes_settings_are_checked():
             PILCOConfig(optimizer="cmaes", **{field: value}).validate()
     with pytest.raises(ValueError, match="'lbfgs', 'adam' or 'cmaes'"):
         PILCOConfig(optimizer="bfgs").validate()
+
+
+# -- the GP's prior mean ------------------------------------------------------------------
+def test_linear_gp_mean_is_learned_checkpointed_and_checked(tmp_path):
+    """``gp_mean="linear"``: the loop's GP has the linear mean, a resume restores it
+    exactly, a learner with the other mean refuses the checkpoint by name, and a branch
+    into the other mean fits a fresh GP."""
+    full = make_learner(gp_mean="linear", **_QUICK)
+    full.learn(2, checkpoint_dir=tmp_path / "full")
+    assert full.model is not None and full.model.mean == "linear"
+    W = full.model.linear_mean[0].detach()
+    # the integrator's change is gain * dt * u: the mean's weight on u carries it
+    assert W[0, 1] > 0.5 * abs(float(W[0, 0]))
+    first = make_learner(gp_mean="linear", **_QUICK)
+    first.learn(1, checkpoint_dir=tmp_path / "split")
+    resumed = make_learner(gp_mean="linear", **_QUICK)
+    resumed.learn(2, checkpoint_dir=tmp_path / "split", resume=True)
+    for (ka, va), (kb, vb) in zip(
+        resumed.model.state_dict().items(), full.model.state_dict().items(), strict=True
+    ):
+        assert ka == kb and torch.equal(va, vb)
+    assert [r["predicted_cost"] for r in resumed.records] == [
+        r["predicted_cost"] for r in full.records
+    ]
+    with pytest.raises(ValueError, match="linear prior mean but this learner"):
+        make_learner(**_QUICK).resume(tmp_path / "full")
+    zero = make_learner(**_QUICK).branch(tmp_path / "full")
+    assert zero.model is None and zero.fit_model().mean == "zero"
+    with pytest.raises(ValueError, match="gp_mean must be one of"):
+        make_learner(gp_mean="quadratic")

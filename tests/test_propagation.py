@@ -39,6 +39,18 @@ class TestLinearization(PropagatorTestCase):
         return tp.Linearization()
 
 
+class TestMomentMatchingLinearMean(TestMomentMatching):
+    gp_mean = "linear"
+
+
+class TestParticleSamplingLinearMean(TestParticleSampling):
+    gp_mean = "linear"
+
+
+class TestLinearizationLinearMean(TestLinearization):
+    gp_mean = "linear"
+
+
 @pytest.fixture(scope="module")
 def model():
     torch.set_default_dtype(torch.float64)
@@ -720,3 +732,42 @@ def test_propagation_floor_benchmark_times_every_part(benchmark_script):
     r = mod.floor_worker(2, 30, repeats=1)
     assert r["exps_per_step"] == 3 * 30 * 30  # E(E+1)/2 pairs of n x n
     assert all(r[k] > 0 for k in ("exponent", "exp", "products", "total"))
+
+
+# -- the linear prior mean ------------------------------------------------------------------
+def test_linear_mean_moment_matching_gradcheck():
+    model = make_toy_model(n=15, input_dim=3, output_dim=2, seed=4, mean="linear")
+    x = _input(3, rho=0.6, scale=0.3)
+    assert model.linear_mean is not None
+
+    def f(m, S):
+        p = tp.MomentMatching().predict(model, tp.Gaussian(m, 0.5 * (S + S.mT), validate=False))
+        return p.mean, p.cov, p.cross_cov
+
+    m = x.mean.clone().requires_grad_(True)
+    S = x.cov.clone().requires_grad_(True)
+    assert torch.autograd.gradcheck(f, (m, S))
+
+
+def test_linear_mean_feature_subsets_match_monte_carlo():
+    g = torch.Generator().manual_seed(2)
+    X = torch.randn(30, 4, generator=g, dtype=torch.float64)
+    Y = torch.stack([X[:, 0] - 0.5 * X[:, 3] + torch.sin(X[:, 1]), 0.8 * X[:, 2]], -1)
+    model = tp.GPDynamicsModel(X, Y, features=[[0, 1, 3], [2]], mean="linear")
+    model.fit(max_iter=40)
+    x = _input(4, rho=0.7, scale=0.5)
+    pred = tp.MomentMatching().predict(model, x)
+    assert_moments_close(pred, monte_carlo_moments(model, x, 1_000_000))
+
+
+def test_linear_mean_linearization_jacobian_is_autograds():
+    from torchpilco.propagation.linearization import posterior_mean_jacobian
+
+    model = make_toy_model(n=20, input_dim=4, output_dim=3, seed=5, mean="linear")
+    x = torch.tensor([0.2, -0.1, 0.4, 0.0], dtype=torch.float64)
+    mean, jac, var = posterior_mean_jacobian(model, x)
+    want = torch.autograd.functional.jacobian(lambda v: model.posterior(v[None])[0][0], x)
+    torch.testing.assert_close(jac, want)
+    m_ref, v_ref = model.posterior(x[None])
+    torch.testing.assert_close(mean, m_ref[0])
+    torch.testing.assert_close(var, v_ref[0])

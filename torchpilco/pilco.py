@@ -71,7 +71,12 @@ from torchpilco._io import write_json
 from torchpilco.costs.base import Cost
 from torchpilco.distributions import Gaussian, Particles, mixture_moments
 from torchpilco.models.events import EventGPDynamicsModel
-from torchpilco.models.gp_dynamics import FitConfig, GPDynamicsModel, absolute_target_indices
+from torchpilco.models.gp_dynamics import (
+    MEANS,
+    FitConfig,
+    GPDynamicsModel,
+    absolute_target_indices,
+)
 from torchpilco.propagation.base import Augmentation, Propagator
 from torchpilco.propagation.moment_matching import MomentMatching
 from torchpilco.propagation.particles import ParticleSampling
@@ -280,6 +285,8 @@ class PILCOConfig:
         fit: GP fitting settings (:class:`~torchpilco.models.FitConfig`).
         refit_from_scratch: re-initialise the GP hyper-parameters before each fit
             (PILCO's default is to start from the previous ones).
+        gp_mean: the GP's prior mean, ``"zero"`` (PILCO's) or ``"linear"`` (see
+            :class:`~torchpilco.GPDynamicsModel`'s ``mean``).
         progress: show tqdm progress bars for fitting and optimisation.
         keep_checkpoints: also keep every iteration's checkpoint, as
             ``checkpoint_<iteration>.pt`` beside ``checkpoint.pt`` (the latest), so
@@ -333,6 +340,7 @@ class PILCOConfig:
     max_rejected_in_a_row: int = 10
     fit: FitConfig = field(default_factory=FitConfig)
     refit_from_scratch: bool = False
+    gp_mean: str = "zero"
     progress: bool = True
     keep_checkpoints: bool = False
     info_state_key: str | None = "state"
@@ -408,6 +416,8 @@ class PILCOConfig:
                 "fresh_policy_data must be 'keep', 'new' or 'random', got "
                 f"{self.fresh_policy_data!r}"
             )
+        if self.gp_mean not in MEANS:
+            raise ValueError(f"gp_mean must be one of {MEANS}, got {self.gp_mean!r}")
         if self.crash_retries < 0:
             raise ValueError(f"crash_retries must be non-negative, got {self.crash_retries}")
         if self.stall_restarts < 0:
@@ -1881,12 +1891,25 @@ class PILCO:
                 event_dim=self.aug_dim,
                 features=features,
                 absolute_targets=self.absolute_targets,
+                mean=self.config.gp_mean,
             )
-        return GPDynamicsModel(X, Y, features=features, absolute_targets=self.absolute_targets)
+        return GPDynamicsModel(
+            X,
+            Y,
+            features=features,
+            absolute_targets=self.absolute_targets,
+            mean=self.config.gp_mean,
+        )
 
     def _model_from_state(self, m: dict[str, Any]) -> GPDynamicsModel:
         """A GP rebuilt from its ``state_dict`` (training data included), in eval mode."""
         width = m["train_inputs"].shape[1]
+        saved_mean = "linear" if "gp.mean_module.weights" in m else "zero"
+        if saved_mean != self.config.gp_mean:
+            raise ValueError(
+                f"checkpoint's GP has the {saved_mean} prior mean but this learner's has "
+                f"gp_mean={self.config.gp_mean!r}"
+            )
         if width != self.gp_input_dim:
             raise ValueError(
                 f"checkpoint's GP has {width} inputs but this learner's has "
@@ -1963,8 +1986,11 @@ class PILCO:
     def _same_gp_inputs(self, state: dict[str, Any]) -> bool:
         """Whether the GP of ``state`` sees the inputs this learner's GP would see: the
         same `E x (P+F)` feature mask over ``[z; u]`` (`E x (P+1+F)` over ``[z; e; u]``),
-        and an event input in both or neither (a guard feature takes the same column)."""
+        an event input in both or neither (a guard feature takes the same column), and
+        the same prior mean (``gp_mean``)."""
         if bool(state.get("event_input", False)) != self.has_events:
+            return False
+        if ("gp.mean_module.weights" in state["model"]) != (self.config.gp_mean == "linear"):
             return False
         saved = state["model"]["feature_mask"]
         mine = GPDynamicsModel._feature_mask(

@@ -68,6 +68,7 @@ def make_toy_model(
     fit: bool = True,
     dtype: torch.dtype = torch.float64,
     device: torch.device | str = "cpu",
+    mean: str = "zero",
 ) -> GPDynamicsModel:
     """A small fitted GP dynamics model of known smooth functions, for tests.
 
@@ -78,6 +79,7 @@ def make_toy_model(
         noise_std: observation noise added to the targets.
         seed: random seed of the data.
         fit: run evidence maximisation.
+        mean: the GPs' prior mean (``GPDynamicsModel``'s ``mean``).
 
     Returns:
         A :class:`~torchpilco.GPDynamicsModel` on `n x D~` inputs and `n x E` targets.
@@ -87,7 +89,7 @@ def make_toy_model(
     Y = _toy_functions(X, output_dim) + noise_std * torch.randn(
         n, output_dim, generator=g, dtype=dtype
     )
-    model = GPDynamicsModel(X.to(device), Y.to(device))
+    model = GPDynamicsModel(X.to(device), Y.to(device), mean=mean)
     if fit:
         model.fit(max_iter=60)
     return model
@@ -299,6 +301,8 @@ class PropagatorTestCase:
             (False for approximations such as linearisation).
         supports_batch: whether ``predict`` takes a batch of Gaussians (mean
             `... x D~`) and must give, for each, what it gives for that one alone.
+        gp_mean: the toy model's prior mean, ``"zero"`` or ``"linear"`` (every test
+            again with the linear mean's terms).
     """
 
     input_dim: int = 5
@@ -308,6 +312,7 @@ class PropagatorTestCase:
     extra_se: float = 0.0
     matches_moments: bool = True
     supports_batch: bool = True
+    gp_mean: str = "zero"
 
     def create_propagator(self) -> Propagator:
         raise NotImplementedError
@@ -316,7 +321,12 @@ class PropagatorTestCase:
         cache = self.__class__.__dict__.get("_model_cache")
         if cache is None or str(cache.device) != str(torch.device(device)):
             cache = make_toy_model(
-                self.num_data, self.input_dim, self.output_dim, device=device, seed=1
+                self.num_data,
+                self.input_dim,
+                self.output_dim,
+                device=device,
+                seed=1,
+                mean=self.gp_mean,
             )
             type(self)._model_cache = cache  # type: ignore[attr-defined]
         return cache

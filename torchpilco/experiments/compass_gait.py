@@ -110,6 +110,7 @@ from torchpilco.experiments import (
     success_interval,
     write_json,
 )
+from torchpilco.models.gp_dynamics import MEANS
 from torchpilco.policies import Policy, saturate, saturate_points
 from torchpilco.policies.rbf import draw_states, pseudo_target_weights, rbf_moments
 from torchpilco.propagation.particles import GRADIENT_ESTIMATORS
@@ -331,6 +332,9 @@ class CompassGaitConfig:
             from the draw on; ``PILCOConfig.fresh_policy_data``). All interaction counts
             as data.
         fit_max_iter: GP fitting iterations.
+        gp_mean: the GP's prior mean, ``"zero"`` (PILCO's) or ``"linear"``
+            (``PILCOConfig.gp_mean``): far from the data the linear one goes on as the
+            data's linear trend (``Delta q ~ dt dq``) instead of predicting no change.
         max_leg_angle: fall threshold of a leg's angle from the vertical (rad).
         toe_off_impulse: the trailing leg's push-off at every heel strike (N s, along the
             leg; ``walkers.compass_gait.CompassGaitParams.toe_off_impulse``): 0, the
@@ -454,6 +458,7 @@ class CompassGaitConfig:
     fresh_policy_after: int = 0
     fresh_policy_data: str = "keep"
     fit_max_iter: int = 60
+    gp_mean: str = "zero"
     max_leg_angle: float = math.pi / 2
     toe_off_impulse: float = 0.0
     double_support: bool = False
@@ -585,6 +590,8 @@ class CompassGaitConfig:
                 f"horizon_increment_seconds={self.horizon_increment_seconds} is less than "
                 f"half a control period (dt={self.dt})"
             )
+        if self.gp_mean not in MEANS:
+            raise ValueError(f"gp_mean must be one of {MEANS}, got {self.gp_mean!r}")
         a = self.initial_random_torque
         if not (isinstance(a, (int, float)) and math.isfinite(a) and 0 < a <= 20):
             raise ValueError(f"initial_random_torque must be in (0, 20] N m, got {a!r}")
@@ -1256,6 +1263,7 @@ def make_learner(config: CompassGaitConfig):
         fresh_policy_after=cfg.fresh_policy_after,
         fresh_policy_data=cfg.fresh_policy_data,
         fit=FitConfig(max_iter=cfg.fit_max_iter),
+        gp_mean=cfg.gp_mean,
         progress=cfg.progress,
         keep_checkpoints=cfg.keep_checkpoints,
         info_state_key=None,

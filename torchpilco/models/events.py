@@ -69,6 +69,8 @@ class EventGPDynamicsModel(GPDynamicsModel):
         features: per-target input subsets over the `P + 1 + F` inputs (as for
             :class:`~torchpilco.GPDynamicsModel`).
         absolute_targets: as for :class:`~torchpilco.GPDynamicsModel`.
+        mean: as for :class:`~torchpilco.GPDynamicsModel` (a linear mean over
+            ``[z; e; u]`` gives the event its own offset).
 
     Raises:
         ValueError: ``event_dim`` is not a column of ``[z; e; u]`` with ``z`` holding the
@@ -85,8 +87,9 @@ class EventGPDynamicsModel(GPDynamicsModel):
         event_dim: int,
         features: Sequence[Sequence[int]] | Tensor | None = None,
         absolute_targets: Sequence[int] = (),
+        mean: str = "zero",
     ) -> None:
-        super().__init__(train_inputs, train_targets, features, absolute_targets)
+        super().__init__(train_inputs, train_targets, features, absolute_targets, mean)
         E = self.output_dim
         if not isinstance(event_dim, int) or isinstance(event_dim, bool):
             raise TypeError(f"event_dim must be an int, got {type(event_dim).__name__}")

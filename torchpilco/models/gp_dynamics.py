@@ -2,14 +2,16 @@
 
 Inputs are control-augmented states ``x~ = [x; u]`` (`n x D~`, ``D~ = D + F``);
 targets are state differences ``Delta = x_{t+1} - x_t`` (`n x E`). Each target has
-its own GP with zero mean, an ARD squared-exponential kernel with signal variance
-``alpha_a^2`` and a Gaussian likelihood with noise ``sigma_a^2``: a GPyTorch
-``ExactGP`` with ``batch_shape = E``.
+its own GP with zero mean (PILCO's), or with ``mean="linear"`` a linear prior mean
+``m_a(x~) = w_a^T x~ + b_a`` fitted with the hyper-parameters, an ARD
+squared-exponential kernel with signal variance ``alpha_a^2`` and a Gaussian
+likelihood with noise ``sigma_a^2``: a GPyTorch ``ExactGP`` with ``batch_shape = E``.
 
-The propagators need the trained GP in PILCO's notation: ``beta_a = Kn_a^-1 y_a``,
-``iK_a = Kn_a^-1``, ``Lambda_a^-1`` and ``alpha_a^2``. :class:`GPDynamicsModel`
-computes these with its own float64 Cholesky factorisation and caches them until
-a hyper-parameter changes (GPyTorch's prediction caches are never relied on).
+The propagators need the trained GP in PILCO's notation: ``beta_a = Kn_a^-1 (y_a -
+m_a(X))``, ``iK_a = Kn_a^-1``, ``Lambda_a^-1``, ``alpha_a^2`` and the mean's ``W``,
+``b``. :class:`GPDynamicsModel` computes these with its own float64 Cholesky
+factorisation and caches them until a hyper-parameter changes (GPyTorch's prediction
+caches are never relied on).
 """
 
 from __future__ import annotations
@@ -24,7 +26,12 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-__all__ = ["GPDynamicsModel", "BatchExactGP", "FitConfig", "ModelCache"]
+from torchpilco.distributions import Prediction
+
+__all__ = ["GPDynamicsModel", "BatchExactGP", "FitConfig", "ModelCache", "MEANS", "add_linear_mean"]
+
+#: the prior means a :class:`GPDynamicsModel` takes (``mean=``)
+MEANS = ("zero", "linear")
 
 # Values below 1e-150 in the test kernel and in (K + sigma^2 I)^-1 are set to 0: they
 # change no float64 result, and the subnormal numbers (< 2.2e-308) their products make
@@ -39,15 +46,24 @@ class BatchExactGP(gpytorch.models.ExactGP):
         train_x: `E x n x D~` training inputs (the same inputs, masked per target).
         train_y: `E x n` training targets.
         likelihood: a batch ``GaussianLikelihood`` with ``batch_shape = E``.
+        mean: ``"zero"`` or ``"linear"`` (``gpytorch.means.LinearMean`` with a bias).
     """
 
     def __init__(
-        self, train_x: Tensor, train_y: Tensor, likelihood: gpytorch.likelihoods.GaussianLikelihood
+        self,
+        train_x: Tensor,
+        train_y: Tensor,
+        likelihood: gpytorch.likelihoods.GaussianLikelihood,
+        mean: str = "zero",
     ) -> None:
         super().__init__(train_x, train_y, likelihood)
         E, _, D = train_x.shape
         batch = torch.Size([E])
-        self.mean_module = gpytorch.means.ZeroMean(batch_shape=batch)
+        self.mean_module: gpytorch.means.Mean
+        if mean == "linear":
+            self.mean_module = gpytorch.means.LinearMean(D, batch_shape=batch, bias=True)
+        else:
+            self.mean_module = gpytorch.means.ZeroMean(batch_shape=batch)
         self.covar_module = gpytorch.kernels.ScaleKernel(
             gpytorch.kernels.RBFKernel(ard_num_dims=D, batch_shape=batch), batch_shape=batch
         )
@@ -98,6 +114,9 @@ class ModelCache:
             inputs a target does not see).
         signal_var: `E`, ``alpha_a^2``.
         noise_var: `E`, ``sigma_a^2``.
+        weight: `E x D~`, the linear mean's ``W`` (zero for the inputs a target does not
+            see); None for the zero mean.
+        bias: `E`, the linear mean's ``b``; None for the zero mean.
     """
 
     X: Tensor
@@ -106,6 +125,8 @@ class ModelCache:
     inv_lengthscale_sq: Tensor
     signal_var: Tensor
     noise_var: Tensor
+    weight: Tensor | None = None
+    bias: Tensor | None = None
 
 
 def _check_data(train_inputs: Tensor, train_targets: Tensor) -> None:
@@ -146,6 +167,12 @@ class GPDynamicsModel(nn.Module):
             instead of its change (a quantity of the last control period, such as an
             average speed, that no GP sees as an input). The propagators then step
             ``x_{t+1} = K x_t + Delta`` with ``K = diag(carry())``; the GPs are the same.
+        mean: the GPs' prior mean: ``"zero"`` (PILCO's) or ``"linear"``, ``m_a(x~) =
+            w_a^T x~ + b_a`` over the target's features, fitted with the
+            hyper-parameters (started from least squares). Far from the data a zero
+            mean predicts no change; a linear one goes on as the data's linear trend
+            (``Delta q ~ dt dq`` for a mechanical state). Every propagator adds its
+            moments exactly (:func:`add_linear_mean`).
 
     Example:
         >>> model = tp.GPDynamicsModel(X, Y)  # doctest: +SKIP
@@ -164,9 +191,13 @@ class GPDynamicsModel(nn.Module):
         train_targets: Tensor,
         features: Sequence[Sequence[int]] | Tensor | None = None,
         absolute_targets: Sequence[int] = (),
+        mean: str = "zero",
     ) -> None:
         super().__init__()
         _check_data(train_inputs, train_targets)
+        if mean not in MEANS:
+            raise ValueError(f"mean must be one of {MEANS}, got {mean!r}")
+        self.mean = mean
         n, D = train_inputs.shape
         E = train_targets.shape[1]
         self.input_dim = D
@@ -188,7 +219,7 @@ class GPDynamicsModel(nn.Module):
             batch_shape=torch.Size([E]), noise_constraint=gpytorch.constraints.Positive()
         )
         self.gp = BatchExactGP(
-            self._masked(train_inputs), train_targets.mT.contiguous(), likelihood
+            self._masked(train_inputs), train_targets.mT.contiguous(), likelihood, mean
         )
         self.gp.to(dtype=train_inputs.dtype, device=train_inputs.device)
         self._cache: ModelCache | None = None
@@ -260,16 +291,52 @@ class GPDynamicsModel(nn.Module):
     def num_data(self) -> int:
         return self.train_inputs.shape[0]
 
+    @property
+    def linear_mean(self) -> tuple[Tensor, Tensor] | None:
+        """``(W, b)``, `E x D~` and `E`, of the linear mean (``W`` zero on the inputs a
+        target does not see); None for the zero mean."""
+        if self.mean != "linear":
+            return None
+        mm = self.gp.mean_module
+        W = mm.weights.squeeze(-1) * self.feature_mask.to(self.dtype)
+        return W, mm.bias.squeeze(-1)
+
     def initialize_hyperparameters(self) -> None:
-        """PILCO's initialisation: ``l = std(X)``, ``alpha = std(y)``, ``sigma = std(y) / 10``."""
+        """PILCO's initialisation: ``l = std(X)``, ``alpha = std(y)``, ``sigma = std(y) / 10``.
+
+        With the linear mean, ``W`` and ``b`` start at each target's (slightly ridged)
+        least-squares fit to its features, and ``alpha`` and ``sigma`` at the std of the
+        residuals.
+        """
         X, Y = self.train_inputs, self.train_targets
         std_x = X.std(0).clamp_min(1e-6).expand(self.output_dim, -1)
+        if self.mean == "linear":
+            Y = Y - self._init_linear_mean()
         std_y = Y.std(0).clamp_min(1e-6)
         with torch.no_grad():
             self.gp.covar_module.base_kernel.lengthscale = std_x.unsqueeze(-2)
             self.gp.covar_module.outputscale = std_y**2
             self.gp.likelihood.noise = ((std_y / 10) ** 2).unsqueeze(-1)
         self._cache = None
+
+    @torch.no_grad()
+    def _init_linear_mean(self) -> Tensor:
+        """Set ``W``, ``b`` to least squares on the standardised features (ridge 1e-6);
+        returns the fit's `n x E` values at the data."""
+        X, Y = self.train_inputs, self.train_targets
+        mu, sd = X.mean(0), X.std(0).clamp_min(1e-12)
+        Z = self._masked((X - mu) / sd)  # E x n x D~, unseen features zero
+        n, D = X.shape
+        A = torch.cat([Z, torch.ones_like(Z[..., :1])], -1)  # E x n x (D~ + 1)
+        ridge = 1e-6 * n * torch.eye(D + 1, dtype=X.dtype, device=X.device)
+        ridge[-1, -1] = 0.0
+        coef = torch.linalg.solve(A.mT @ A + ridge, A.mT @ Y.mT.unsqueeze(-1)).squeeze(-1)
+        W = coef[:, :D] / sd * self.feature_mask.to(X.dtype)
+        b = coef[:, D] - (W * mu).sum(-1)
+        mm = self.gp.mean_module
+        mm.weights.copy_(W.unsqueeze(-1))
+        mm.bias.copy_(b.unsqueeze(-1))
+        return X @ W.mT + b
 
     def set_train_data(self, train_inputs: Tensor, train_targets: Tensor) -> None:
         """Replace the training data (hyper-parameters are kept)."""
@@ -417,6 +484,12 @@ class GPDynamicsModel(nn.Module):
                 f"K + sigma^2 I is not positive definite for targets {bad}: raise the noise floor "
                 "(FitConfig.noise_floor) or remove duplicate inputs"
             )
+        # beta = Kn^-1 (y - m(X)): the GP models the residual of the prior mean
+        W = b = None
+        lin = self.linear_mean
+        if lin is not None:
+            W, b = (t.detach() for t in lin)
+            Y = Y - X @ W.mT - b
         beta = torch.cholesky_solve(Y.mT.unsqueeze(-1), L).squeeze(-1)
         iK = torch.cholesky_inverse(L)
         iK = 0.5 * (iK + iK.mT)
@@ -424,7 +497,7 @@ class GPDynamicsModel(nn.Module):
         # _gp_kernel: their products with small kernel values are subnormal numbers
         iK = iK.masked_fill(iK.abs() < _FLUSH_VALUE, 0.0)
         # contiguous: the pair terms read it as `E x n^2` rows
-        return ModelCache(X, beta, iK.contiguous(), iL, alpha2, sigma2)
+        return ModelCache(X, beta, iK.contiguous(), iL, alpha2, sigma2, W, b)
 
     def posterior(self, inputs: Tensor) -> tuple[Tensor, Tensor]:
         """Latent predictive mean and variance at deterministic inputs.
@@ -446,15 +519,17 @@ class GPDynamicsModel(nn.Module):
         """:meth:`posterior` at `m x gp_input_dim` inputs, unchecked."""
         c = self.cache
         k = self._gp_kernel(inputs, c)
-        mean = (k * c.beta[:, None, :]).sum(-1)  # E x m
+        mean = (k * c.beta[:, None, :]).sum(-1).mT  # m x E
         var = c.signal_var[:, None] - QuadForm.apply(k, c.iK)
-        return mean.mT, var.mT.clamp_min(0)
+        return _plus_linear_mean(mean, inputs, c), var.mT.clamp_min(0)
 
     def _gp_mean(self, inputs: Tensor) -> Tensor:
         """The mean of :meth:`_gp_posterior` alone (the same value, without the variance's
         `E x m x n x n` product), `m x E`."""
         c = self.cache
-        return (self._gp_kernel(inputs, c) * c.beta[:, None, :]).sum(-1).mT
+        return _plus_linear_mean(
+            (self._gp_kernel(inputs, c) * c.beta[:, None, :]).sum(-1).mT, inputs, c
+        )
 
     @staticmethod
     def _gp_kernel(inputs: Tensor, c: ModelCache) -> Tensor:
@@ -466,7 +541,11 @@ class GPDynamicsModel(nn.Module):
         return c.signal_var[:, None, None] * F.threshold(k, _FLUSH_VALUE, 0.0)
 
     def extra_repr(self) -> str:
-        return f"input_dim={self.input_dim}, output_dim={self.output_dim}, num_data={self.num_data}"
+        mean = f", mean={self.mean!r}" if self.mean != "zero" else ""
+        return (
+            f"input_dim={self.input_dim}, output_dim={self.output_dim}, "
+            f"num_data={self.num_data}{mean}"
+        )
 
     def __str__(self) -> str:
         lines = [repr(self.gp), "hyper-parameters (per target):"]
@@ -503,6 +582,40 @@ class QuadForm(torch.autograd.Function):
     def backward(ctx, g: Tensor):  # type: ignore[override]
         (kiK,) = ctx.saved_tensors
         return 2 * g.unsqueeze(-1) * kiK, None
+
+
+def _plus_linear_mean(mean: Tensor, inputs: Tensor, c: ModelCache) -> Tensor:
+    """`m x E` GP mean plus the linear mean ``W x~ + b`` at `m x D~` inputs (if any)."""
+    if c.weight is None or c.bias is None:
+        return mean
+    return mean + inputs @ c.weight.mT + c.bias
+
+
+def add_linear_mean(pred: Prediction, m: Tensor, S: Tensor, c: ModelCache) -> Prediction:
+    """The moments of ``Delta = f(x~) + W x~ + b`` from those of ``f`` (exact).
+
+    For ``x~ ~ N(m, S)`` and ``C = cov[x~, f]`` (``pred.cross_cov``):
+
+    1. ``E[Delta] = E[f] + W m + b``;
+    2. ``cov[x~, Delta] = C + S W^T``;
+    3. ``cov[Delta] = cov[f] + W S W^T + W C + C^T W^T``.
+
+    Args:
+        pred: moments of ``f``: mean `... x E`, cov `... x E x E`, cross_cov `... x D~ x E`.
+        m: `... x D~` input mean.
+        S: `... x D~ x D~` input covariance.
+        c: the model's cache (unchanged ``pred`` for the zero mean).
+
+    Returns:
+        The :class:`~torchpilco.distributions.Prediction` of ``Delta``.
+    """
+    if c.weight is None or c.bias is None:
+        return pred
+    W = c.weight
+    SW = S @ W.mT  # ... x D~ x E
+    WC = W @ pred.cross_cov  # ... x E x E
+    cov = pred.cov + W @ SW + WC + WC.mT
+    return Prediction(pred.mean + m @ W.mT + c.bias, 0.5 * (cov + cov.mT), pred.cross_cov + SW)
 
 
 def absolute_target_indices(targets: Sequence[int], E: int) -> tuple[int, ...]:

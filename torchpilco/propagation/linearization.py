@@ -59,6 +59,9 @@ def _mean_jacobian(model: GPDynamicsModel, x: Tensor) -> tuple[Tensor, Tensor, T
     # d k_ai / dx = k_ai Lambda_a^-1 nu_i
     jac = iL * (bk @ nu)
     var = c.signal_var - ((k.unsqueeze(-2) @ c.iK).squeeze(-2) * k).sum(-1)
+    if c.weight is not None and c.bias is not None:  # the linear prior mean W x~ + b
+        mean = mean + c.weight @ x + c.bias
+        jac = jac + c.weight
     return mean, jac, var.clamp_min(0)
 
 

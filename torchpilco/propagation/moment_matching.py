@@ -29,6 +29,7 @@ import torch
 from torch import Tensor
 
 from torchpilco.distributions import Gaussian, Prediction
+from torchpilco.models.gp_dynamics import add_linear_mean
 from torchpilco.propagation.base import Propagator
 
 if TYPE_CHECKING:
@@ -499,4 +500,5 @@ class MomentMatching(Propagator):
         )
         # 3. Sigma_ab = E2_ab - mu_a mu_b + delta_ab (alpha_a^2 - tr(iK_a Q_aa))
         cov = E2 - mu.unsqueeze(-1) * mu.unsqueeze(-2) + torch.diag_embed(c.signal_var - tr)
-        return Prediction(mu, 0.5 * (cov + cov.mT), cross)
+        # 4. a linear prior mean's exact terms (none for the zero mean)
+        return add_linear_mean(Prediction(mu, 0.5 * (cov + cov.mT), cross), x.mean, S, c)
