@@ -73,6 +73,9 @@ def test_model_prints_hyperparameters():
     assert "signal var" in text and "lengthscales" in text
     assert isinstance(model.gp, gpytorch.models.ExactGP)
     assert model.gp.covar_module.batch_shape == torch.Size([2])
+    assert "linear mean" not in text
+    linear = make_toy_model(n=20, input_dim=3, output_dim=2, fit=False, mean="linear")
+    assert str(linear).count("linear mean: weights [") == 2
 
 
 def test_nearly_noise_free_data_fit_without_cholesky_crash():

@@ -549,12 +549,16 @@ class GPDynamicsModel(nn.Module):
 
     def __str__(self) -> str:
         lines = [repr(self.gp), "hyper-parameters (per target):"]
+        lin = self.linear_mean
         for a in range(self.output_dim):
             ls = ", ".join(f"{v:.3g}" for v in self.lengthscale[a].tolist())
             lines.append(
                 f"  [{a}] signal var {self.signal_var[a].item():.4g}, noise var "
                 f"{self.noise_var[a].item():.4g}, lengthscales [{ls}]"
             )
+            if lin is not None:
+                w = ", ".join(f"{v:.3g}" for v in lin[0][a].tolist())
+                lines.append(f"      linear mean: weights [{w}], bias {lin[1][a].item():.4g}")
         return "\n".join(lines)
 
 
