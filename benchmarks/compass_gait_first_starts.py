@@ -63,14 +63,11 @@ def settings(sets: Sequence[str]) -> dict:
 
 
 def job_config(seed: int, iterations: int, sets: Sequence[str]) -> cg.CompassGaitConfig:
-    """The configuration of one seed's run: the walk preset, these settings on top."""
+    """The configuration of one seed's run: the walk preset with ``exploration=-0.75``,
+    these settings on top (``--set exploration=...`` included)."""
+    fields = {"exploration": -0.75, **settings(sets)}
     return cg.CompassGaitConfig.from_preset(
-        "walk",
-        seed=seed,
-        exploration=-0.75,
-        iterations=iterations,
-        progress=False,
-        **settings(sets),
+        "walk", seed=seed, iterations=iterations, progress=False, **fields
     ).effective()
 
 

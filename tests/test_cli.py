@@ -121,6 +121,15 @@ def test_benchmarks_refuse_fields_that_do_not_fit_together(
     assert "success_min must be in [1, test_starts=3], got 9" in capsys.readouterr().err
 
 
+def test_first_starts_set_overrides_its_base_settings(benchmark_script):
+    """The first-starts screen's base (the walk preset with ``exploration=-0.75``) gives
+    way to ``--set``, the bonus included (it used to clash with it)."""
+    mod = benchmark_script("compass_gait_first_starts")
+    assert mod.job_config(3, 2, []).exploration == -0.75
+    cfg = mod.job_config(3, 2, ["exploration=0", "gp_mean=linear"])
+    assert (cfg.exploration, cfg.gp_mean, cfg.seed, cfg.iterations) == (0.0, "linear", 3, 2)
+
+
 def test_registry_flags_reach_the_config(capsys):
     seen = {}
 
