@@ -72,10 +72,10 @@ from torchpilco.costs.base import Cost
 from torchpilco.distributions import Gaussian, Particles, mixture_moments
 from torchpilco.models.events import EventGPDynamicsModel
 from torchpilco.models.gp_dynamics import (
-    MEANS,
     FitConfig,
     GPDynamicsModel,
     absolute_target_indices,
+    check_mean,
 )
 from torchpilco.propagation.base import Augmentation, Propagator
 from torchpilco.propagation.moment_matching import MomentMatching
@@ -416,8 +416,7 @@ class PILCOConfig:
                 "fresh_policy_data must be 'keep', 'new' or 'random', got "
                 f"{self.fresh_policy_data!r}"
             )
-        if self.gp_mean not in MEANS:
-            raise ValueError(f"gp_mean must be one of {MEANS}, got {self.gp_mean!r}")
+        check_mean(self.gp_mean, "gp_mean")
         if self.crash_retries < 0:
             raise ValueError(f"crash_retries must be non-negative, got {self.crash_retries}")
         if self.stall_restarts < 0:
@@ -1904,7 +1903,7 @@ class PILCO:
     def _model_from_state(self, m: dict[str, Any]) -> GPDynamicsModel:
         """A GP rebuilt from its ``state_dict`` (training data included), in eval mode."""
         width = m["train_inputs"].shape[1]
-        saved_mean = "linear" if "gp.mean_module.weights" in m else "zero"
+        saved_mean = GPDynamicsModel.saved_mean(m)
         if saved_mean != self.config.gp_mean:
             raise ValueError(
                 f"checkpoint's GP has the {saved_mean} prior mean but this learner's has "
@@ -1990,7 +1989,7 @@ class PILCO:
         the same prior mean (``gp_mean``)."""
         if bool(state.get("event_input", False)) != self.has_events:
             return False
-        if ("gp.mean_module.weights" in state["model"]) != (self.config.gp_mean == "linear"):
+        if GPDynamicsModel.saved_mean(state["model"]) != self.config.gp_mean:
             return False
         saved = state["model"]["feature_mask"]
         mine = GPDynamicsModel._feature_mask(

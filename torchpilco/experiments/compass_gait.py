@@ -110,7 +110,7 @@ from torchpilco.experiments import (
     success_interval,
     write_json,
 )
-from torchpilco.models.gp_dynamics import MEANS
+from torchpilco.models.gp_dynamics import check_mean
 from torchpilco.policies import Policy, saturate, saturate_points
 from torchpilco.policies.rbf import draw_states, pseudo_target_weights, rbf_moments
 from torchpilco.propagation.particles import GRADIENT_ESTIMATORS
@@ -590,8 +590,7 @@ class CompassGaitConfig:
                 f"horizon_increment_seconds={self.horizon_increment_seconds} is less than "
                 f"half a control period (dt={self.dt})"
             )
-        if self.gp_mean not in MEANS:
-            raise ValueError(f"gp_mean must be one of {MEANS}, got {self.gp_mean!r}")
+        check_mean(self.gp_mean, "gp_mean")
         a = self.initial_random_torque
         if not (isinstance(a, (int, float)) and math.isfinite(a) and 0 < a <= 20):
             raise ValueError(f"initial_random_torque must be in (0, 20] N m, got {a!r}")

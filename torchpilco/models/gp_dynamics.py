@@ -28,10 +28,25 @@ from torch import Tensor, nn
 
 from torchpilco.distributions import Prediction
 
-__all__ = ["GPDynamicsModel", "BatchExactGP", "FitConfig", "ModelCache", "MEANS", "add_linear_mean"]
+__all__ = [
+    "GPDynamicsModel",
+    "BatchExactGP",
+    "FitConfig",
+    "ModelCache",
+    "MEANS",
+    "add_linear_mean",
+    "check_mean",
+]
 
 #: the prior means a :class:`GPDynamicsModel` takes (``mean=``)
 MEANS = ("zero", "linear")
+
+
+def check_mean(mean: str, name: str = "mean") -> None:
+    """Raise a ``ValueError`` naming ``name`` unless ``mean`` is one of :data:`MEANS`."""
+    if mean not in MEANS:
+        raise ValueError(f"{name} must be one of {MEANS}, got {mean!r}")
+
 
 # Values below 1e-150 in the test kernel and in (K + sigma^2 I)^-1 are set to 0: they
 # change no float64 result, and the subnormal numbers (< 2.2e-308) their products make
@@ -195,8 +210,7 @@ class GPDynamicsModel(nn.Module):
     ) -> None:
         super().__init__()
         _check_data(train_inputs, train_targets)
-        if mean not in MEANS:
-            raise ValueError(f"mean must be one of {MEANS}, got {mean!r}")
+        check_mean(mean)
         self.mean = mean
         n, D = train_inputs.shape
         E = train_targets.shape[1]
@@ -290,6 +304,11 @@ class GPDynamicsModel(nn.Module):
     @property
     def num_data(self) -> int:
         return self.train_inputs.shape[0]
+
+    @staticmethod
+    def saved_mean(state: dict) -> str:
+        """The prior mean (``"zero"`` or ``"linear"``) of a model's ``state_dict``."""
+        return "linear" if "gp.mean_module.weights" in state else "zero"
 
     @property
     def linear_mean(self) -> tuple[Tensor, Tensor] | None:
