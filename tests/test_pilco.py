@@ -1054,6 +1054,55 @@ def test_transient_crash_without_rejection_is_survived():
         assert learner.objective().item() == pytest.approx(summary["objective_after"], rel=1e-10)
 
 
+def test_a_non_finite_step_of_the_optimiser_ends_it_without_evaluations(monkeypatch):
+    # torch's strong-Wolfe cubic step between two points of equal value and zero slope
+    # (a plateau; torch 2.13's _cubic_interpolate) is NaN; the NaN parameters it leads
+    # to are not evaluated and rejected one by one but end that optimiser, and a fresh
+    # one goes on from the best point
+    learner = make_learner(policy_max_evals=12)
+    learner.initial_data()
+    learner.fit_model()
+    make = learner._make_optimizer
+    poisoned = {"calls": 0}
+
+    def make_poisoned(params, scale=1.0, max_evals=None):
+        opt = make(params, scale, max_evals)
+        step = opt.step
+
+        def poisoned_step(closure):
+            def poisoning_closure():
+                poisoned["calls"] += 1
+                if poisoned["calls"] == 4:  # a trial point of the first optimiser's line search
+                    with torch.no_grad():
+                        for p in params:
+                            p.fill_(math.nan)
+                return closure()
+
+            return step(poisoning_closure)
+
+        opt.step = poisoned_step  # type: ignore[method-assign]
+        return opt
+
+    monkeypatch.setattr(learner, "_make_optimizer", make_poisoned)
+    evaluated_nan = []
+    objective = learner.objective
+
+    def watched_objective():
+        evaluated_nan.append(not all(torch.isfinite(p).all() for p in learner.policy.parameters()))
+        return objective()
+
+    monkeypatch.setattr(learner, "objective", watched_objective)
+    summary = learner.optimize_policy()
+    assert not any(evaluated_nan)  # no evaluation at the NaN parameters
+    assert summary["crashed"] and summary["crashes"] == 1 and summary["rejected"] == 0
+    assert "non-finite policy parameters" in summary["message"]
+    assert summary["evaluations"] > 3  # the fresh optimiser went on
+    assert all(torch.isfinite(p).all() for p in learner.policy.parameters())
+    with torch.no_grad():
+        assert objective().item() == pytest.approx(summary["objective_after"], rel=1e-10)
+    assert summary["objective_after"] < summary["objective_before"]
+
+
 def test_crash_at_first_evaluation_keeps_previous_policy_and_is_recorded():
     learner, prop = _armed_learner(fail_at=1)
     before = [p.detach().clone() for p in learner.policy.parameters()]

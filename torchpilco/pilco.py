@@ -39,10 +39,11 @@ Failures. If an L-BFGS line search tries a point at which the objective breaks
 down (a non-finite cost or gradient, a failed Cholesky factorisation, a moment
 computation that overflows), that point is rejected: the line search sees a
 cost above every good one and steps back (``max_rejected_in_a_row``; the record's
-``rejected`` counts them). A failure at the start of a run, with Adam, or too many
-rejections in a row stop the optimiser instead; a fresh one continues from the
-best point so far with half the step (``crash_retries`` times, while evaluations
-are left).
+``rejected`` counts them). A failure at the start of a run, with Adam, too many
+rejections in a row, or a step of the optimiser itself to non-finite parameters
+(torch's line search between two points of zero slope, on a plateau) stop the
+optimiser instead; a fresh one continues from the best point so far with half the
+step (``crash_retries`` times, while evaluations are left).
 The best policy evaluated is kept (the policy the optimisation started from if
 no evaluation succeeded), a warning is logged (logger ``torchpilco.pilco``) and
 the iteration's record says ``crashed = True``, with the reasons in ``message``.
@@ -1207,6 +1208,12 @@ class PILCO:
 
         def closure() -> Tensor:
             opt.zero_grad()
+            if not all(bool(torch.isfinite(p).all()) for p in params):
+                # e.g. torch's strong-Wolfe cubic step between two points of zero slope
+                # (a plateau of a saturated policy) is NaN; a fresh optimiser goes on
+                # from the best point instead of spending evaluations on it (raised
+                # outside the try below: never rejected as a trial point)
+                raise OptimizationCrash("the optimiser proposed non-finite policy parameters")
             info["calls"] += 1
             try:
                 J = evaluate()
