@@ -101,6 +101,19 @@ def first_start(job: tuple[int, str, int, tuple[str, ...]]) -> dict:
     }
 
 
+def _arm_moments(by: dict[int, dict[str, list]], arm: str) -> str:
+    """The arm's median objective after the first search, and the mean length of its
+    first trials (data before iteration 2 less data before iteration 1) over the seeds
+    that went on to a second iteration: how optimistic the first model is."""
+    runs = [its[arm] for its in by.values() if arm in its]
+    first = [its[0][3] for its in runs]
+    trials = [its[1][1] - its[0][1] for its in runs if len(its) > 1]
+    text = f"; first objective {np.median(first):.3f} (median)" if first else ""
+    if trials:
+        text += f", first trials {np.mean(trials):.2f} s (mean of {len(trials)})"
+    return text
+
+
 def report(rows: list[dict], arms: str, success_min: int) -> None:
     """The per-seed table and the per-arm counts."""
     by: dict[int, dict[str, list]] = collections.defaultdict(dict)
@@ -121,7 +134,7 @@ def report(rows: list[dict], arms: str, success_min: int) -> None:
             cells.append(" ".join(f"{it[2]:g} ({it[3]:.3f})" for it in its) + (" *" if ok else ""))
         print(f"{s} | " + " | ".join(cells))
     for a in arms:
-        print(f"arm {a}: {learned[a]}/{runs[a]} seeds learn")
+        print(f"arm {a}: {learned[a]}/{runs[a]} seeds learn" + _arm_moments(by, a))
     for a in arms:
         if a == "A" or "A" not in arms or not runs[a] or not runs["A"]:
             continue

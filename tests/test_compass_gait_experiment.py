@@ -1064,6 +1064,7 @@ def test_first_starts_benchmark_draws_the_arms_policies_and_counts(benchmark_scr
     ]
     mod.report(rows, "AC", 9)
     out = capsys.readouterr().out
-    assert "arm A: 1/2 seeds learn" in out and "arm C: 0/1 seeds learn" in out
+    assert "arm A: 1/2 seeds learn; first objective 0.200 (median)\n" in out
+    assert "arm C: 0/1 seeds learn; first objective 0.200 (median), first trials 1.00 s" in out
     assert "1 | 9 (0.100) * | 0 (0.200) 8 (0.200)" in out
     assert "A against C: one-sided Fisher exact p = 0.667" in out  # 2/3: hypergeometric
