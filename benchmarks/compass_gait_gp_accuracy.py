@@ -32,7 +32,7 @@ import numpy as np
 import torch
 
 from torchpilco.experiments import compass_gait as cg
-from torchpilco.models.gp_dynamics import MEANS, FitConfig, GPDynamicsModel
+from torchpilco.models.gp_dynamics import FitConfig, GPDynamicsModel, check_mean
 
 
 def transitions(env, seconds: float, first_seed: int, dt: float, rng: np.random.Generator):
@@ -105,9 +105,11 @@ def main(argv=None) -> None:
     )
     p.add_argument("--mean", default="zero", help="comma-separated GP prior means (zero, linear)")
     args = p.parse_args(argv)
-    bad = [m for m in args.mean.split(",") if m not in MEANS]
-    if bad:
-        p.error(f"--mean takes {', '.join(MEANS)}, got {', '.join(bad)}")
+    try:  # the model's own check of the name, as a usage error
+        for mean in args.mean.split(","):
+            check_mean(mean, "--mean")
+    except ValueError as err:
+        p.error(str(err))
     if args.guard_feature and args.coordinates != "stance_swing":
         raise SystemExit("--guard-feature needs --coordinates stance_swing")
     torch.set_default_dtype(torch.float64)
