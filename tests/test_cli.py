@@ -396,3 +396,19 @@ def test_run_from_argv_names_a_bad_argument():
 
     with pytest.raises(SystemExit, match="key=value overrides of BipedModelConfig"):
         run_from_argv(BipedModelConfig, lambda cfg: None, ["--bogus"])
+
+
+def test_the_readmes_main_job_is_a_valid_command(capsys):
+    """The README's first Quickstart command ends in a ``torchpilco`` command line that
+    parses (checked with ``--show-config``, which runs nothing)."""
+    import shlex
+    from pathlib import Path
+
+    readme = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+    block = readme.split("## Quickstart", 1)[1].split("```bash", 1)[1].split("```", 1)[0]
+    main_job = next(line for line in block.splitlines() if "torchpilco " in line)
+    args = shlex.split(main_job.split("&& torchpilco ", 1)[1])
+    assert args[0] == "compass-gait"
+    assert cli.main([*args, "--show-config"]) == 0
+    out = capsys.readouterr().out
+    assert "max_wall_seconds=540.0" in out and "toe_off_impulse=5.0" in out

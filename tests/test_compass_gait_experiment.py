@@ -518,6 +518,45 @@ def test_smoke_run_with_the_guard_feature(tmp_path, propagator):
     assert res.records and np.isfinite(res.records[-1]["predicted_cost"])
 
 
+def test_a_wall_time_limit_stops_the_run_before_an_iteration_it_cannot_finish(
+    tmp_path, monkeypatch
+):
+    """``max_wall_seconds``: the run stops when an iteration as long as the last one would end
+    past the limit, writes its outputs as after any run and says why; ``resume`` goes on."""
+    import types
+
+    ticks = iter(range(0, 10**6, 10))  # a clock that moves 10 s at every reading
+    monkeypatch.setattr(cg, "time", types.SimpleNamespace(perf_counter=lambda: next(ticks)))
+    with pytest.raises(ValueError, match="max_wall_seconds"):
+        _tiny(tmp_path, max_wall_seconds=-1.0).validate()
+    # readings: start 0, set-up done 10, check 20 (<= 50: go on); after iteration 1 it took
+    # 20 s and 40 s have passed, and 40 + 20 > 50: stop before iteration 2
+    res = run(_tiny(tmp_path, iterations=2, stop_when_solved=False, recording="none",
+                    max_wall_seconds=50.0))  # fmt: skip
+    out = tmp_path / "run"
+    assert res.learner.iteration == 1
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["stopped_by_wall_time"] is True and summary["iterations"] == 1
+    for name in ("learning_curve.png", "gait.png", "checkpoint.pt"):
+        assert (out / name).stat().st_size > 0, name
+    # resume: a limit of its own, so the second iteration runs
+    res2 = run(_tiny(tmp_path, iterations=2, stop_when_solved=False, recording="none",
+                     max_wall_seconds=50.0, resume=True))  # fmt: skip
+    assert res2.learner.iteration == 2
+    assert res2.summary["stopped_by_wall_time"] is False
+    # a limit already spent at the start runs no iteration
+    res3 = run(_tiny(tmp_path / "b", iterations=2, stop_when_solved=False, recording="none",
+                     max_wall_seconds=5.0))  # fmt: skip
+    assert res3.learner.iteration == 0 and res3.summary["stopped_by_wall_time"] is True
+    # phases share the run's limit: 80 s leave the second phase 10 s, spent before it starts
+    phases = "1:search_components=2 search_initial_var=1e-3; :search_components=0"
+    res4 = run(_tiny(tmp_path / "c", iterations=2, stop_when_solved=False, recording="none",
+                     phases=phases, max_wall_seconds=80.0))  # fmt: skip
+    assert [r["iteration"] for r in res4.records] == [1]
+    assert res4.summary["stopped_by_wall_time"] is True
+    assert [p["phase"] for p in res4.summary["phases"]] == [1, 2]
+
+
 def test_smoke_run_writes_outputs_and_resumes(tmp_path):
     """A tiny run writes both PNGs, the recording and the checkpoint; resume continues it."""
     cfg = _tiny(tmp_path, iterations=1, stop_when_solved=False)

@@ -390,6 +390,13 @@ class CompassGaitConfig:
         max_data_seconds: stop iterating once the data (random rollouts and trials)
             reaches this many seconds, the issue's budget of 30 s (0: no limit; a resumed
             run past it learns no further).
+        max_wall_seconds: a limit on this call's wall time (s; 0: none). Before each
+            iteration the run stops when the last iteration, as long again, would end past
+            it, and it stops after an iteration that ends past it; the outputs are then
+            written as after any run (``summary.json``'s ``stopped_by_wall_time``), and
+            ``resume`` goes on with a limit of its own. With ``phases``, the limit is the
+            whole run's. What a run learns then depends on the machine's speed: leave it 0
+            for measurements.
         strip_frames: frames of the gait strip.
         torch_threads: torch intra-op threads (1 is fastest for these small problems,
             many times faster than the default on a loaded 2-core machine).
@@ -476,6 +483,7 @@ class CompassGaitConfig:
     success_min: int = 9
     stop_when_solved: bool = True
     max_data_seconds: float = 0.0
+    max_wall_seconds: float = 0.0
     strip_frames: int = 8
     torch_threads: int = 1
     seeds: str = ""
@@ -601,6 +609,11 @@ class CompassGaitConfig:
                 f"max_data_seconds must be finite and >= 0 (0: no limit), "
                 f"got {self.max_data_seconds}"
             )
+        if not (math.isfinite(self.max_wall_seconds) and self.max_wall_seconds >= 0):
+            raise ValueError(
+                f"max_wall_seconds must be finite and >= 0 (0: no limit), "
+                f"got {self.max_wall_seconds}"
+            )
         if self.goal not in ("walk", "stand"):
             raise ValueError(f"goal must be 'walk' or 'stand', got {self.goal!r}")
         if self.goal == "stand" and not self.double_support:
@@ -690,7 +703,8 @@ class CompassGaitConfig:
 
 
 #: fields a phase of ``CompassGaitConfig.phases`` may not change (they name the run)
-_RUN_FIELDS = ("out", "branch", "resume", "seeds", "backend", "workers", "phases", "iterations")
+_RUN_FIELDS = ("out", "branch", "resume", "seeds", "backend", "workers", "phases", "iterations",
+               "max_wall_seconds")  # fmt: skip
 
 
 def parse_phases(config: CompassGaitConfig) -> list[tuple[int, CompassGaitConfig]]:
@@ -767,15 +781,23 @@ def _run_phases(config: CompassGaitConfig) -> ExperimentResult:
     result: ExperimentResult | None = None
     done: list[dict[str, Any]] = []
     out = config.out
+    t_start = time.perf_counter()
     for k, (end, phase) in enumerate(phases, 1):
         out = os.path.join(config.out, f"phase_{k}")
         logger.info("phase %d of %d: to iteration %d, in %s", k, len(phases), end, out)
-        cfg = dataclasses.replace(phase, out=out, branch=source)
+        wall = config.max_wall_seconds
+        if wall > 0:  # the phases share the run's limit
+            wall = max(wall - (time.perf_counter() - t_start), 1e-3)
+        cfg = dataclasses.replace(phase, out=out, branch=source, max_wall_seconds=wall)
         res = run(cfg)
         assert isinstance(res, ExperimentResult)
         result = res
         done.append({"phase": k, "end": end, "out": out, "solved": res.solved})
-        if (res.solved and config.stop_when_solved) or _over_budget(config, res.learner):
+        if (
+            (res.solved and config.stop_when_solved)
+            or _over_budget(config, res.learner)
+            or res.summary["stopped_by_wall_time"]
+        ):
             break
         source = os.path.join(out, CHECKPOINT_FILE)
     assert result is not None
@@ -1886,6 +1908,24 @@ def run(config: CompassGaitConfig) -> ExperimentResult | StudyResult:
         for r in learner.records:
             _log_walker(rec, learner, r["iteration"], cfg)
 
+    last_end = [time.perf_counter()]  # when the last iteration (or the set-up) ended
+    stopped_by_wall = [False]
+
+    def out_of_time(ahead: float) -> bool:
+        """True (and logged) when ``ahead`` more seconds would end past ``max_wall_seconds``."""
+        elapsed = time.perf_counter() - t_start
+        if cfg.max_wall_seconds <= 0 or elapsed + ahead <= cfg.max_wall_seconds:
+            return False
+        logger.info(
+            "stopping after %.0f s of wall time: an iteration like the last (%.0f s) would "
+            "end past max_wall_seconds=%g",
+            elapsed,
+            ahead,
+            cfg.max_wall_seconds,
+        )
+        stopped_by_wall[0] = True
+        return True
+
     def after(lrn, record) -> bool:
         test = evaluate_policy(_policy_fn(lrn), cfg, lrn.cost)
         record["test"] = test
@@ -1905,10 +1945,18 @@ def run(config: CompassGaitConfig) -> ExperimentResult | StudyResult:
         )
         if rec is not None:
             _log_walker(rec, lrn, record["iteration"], cfg)
-        return (cfg.stop_when_solved and record["solved"]) or _over_budget(cfg, lrn)
+        now = time.perf_counter()
+        took, last_end[0] = now - last_end[0], now
+        if (cfg.stop_when_solved and record["solved"]) or _over_budget(cfg, lrn):
+            return True
+        return lrn.iteration < cfg.iterations and out_of_time(took)
 
     already_solved = any(r.get("solved") for r in learner.records)
-    if not (cfg.stop_when_solved and already_solved) and not _over_budget(cfg, learner):
+    if (
+        not (cfg.stop_when_solved and already_solved)
+        and not _over_budget(cfg, learner)
+        and not (learner.iteration < cfg.iterations and out_of_time(0.0))
+    ):
         learner.learn(
             cfg.iterations,
             checkpoint_dir=cfg.out,
@@ -1923,8 +1971,8 @@ def run(config: CompassGaitConfig) -> ExperimentResult | StudyResult:
     curve = _curve_from_records(learner.records, initial)
     plot_learning_curve([curve], os.path.join(cfg.out, "learning_curve.png"), title=_title(cfg))
     _, final_walk = gait_strip(_policy_fn(learner), cfg, os.path.join(cfg.out, "gait.png"))
-    result = _summarize(cfg, learner, initial, curve, final_walk, time.perf_counter() - t_start)
-    return result
+    seconds = time.perf_counter() - t_start
+    return _summarize(cfg, learner, initial, curve, final_walk, seconds, stopped_by_wall[0])
 
 
 def _over_budget(cfg: CompassGaitConfig, learner) -> bool:
@@ -1935,7 +1983,9 @@ def _title(cfg: CompassGaitConfig) -> str:
     return f"compass gait, {cfg.propagator}, {cfg.coordinates}, cost {cfg.cost}"
 
 
-def _summarize(cfg, learner, initial, curve, final_walk, seconds) -> ExperimentResult:
+def _summarize(
+    cfg, learner, initial, curve, final_walk, seconds, stopped_by_wall_time=False
+) -> ExperimentResult:
     records = learner.records
     solved = [r for r in records if r.get("solved")]
     solved_at = solved[0]["data_seconds_after"] if solved else math.nan
@@ -1950,6 +2000,7 @@ def _summarize(cfg, learner, initial, curve, final_walk, seconds) -> ExperimentR
         "iterations": learner.iteration,
         "data_seconds": learner.data_seconds,
         "wall_seconds": seconds,
+        "stopped_by_wall_time": bool(stopped_by_wall_time),
         "seconds_per_iteration": float(np.mean([r["seconds"] for r in records]))
         if records
         else math.nan,
