@@ -390,13 +390,12 @@ class CompassGaitConfig:
         max_data_seconds: stop iterating once the data (random rollouts and trials)
             reaches this many seconds, the issue's budget of 30 s (0: no limit; a resumed
             run past it learns no further).
-        max_wall_seconds: a limit on this call's wall time (s; 0: none). Before each
-            iteration the run stops when the last iteration, as long again, would end past
-            it, and it stops after an iteration that ends past it; the outputs are then
-            written as after any run (``summary.json``'s ``stopped_by_wall_time``), and
-            ``resume`` goes on with a limit of its own. With ``phases``, the limit is the
-            whole run's. What a run learns then depends on the machine's speed: leave it 0
-            for measurements.
+        max_wall_seconds: a limit on this run's wall time (s; 0: none; in a study, on
+            each seed's). Before each iteration the run stops when an iteration as long as
+            the last one would end past it; the outputs are then written as after any run
+            (``summary.json``'s ``stopped_by_wall_time``), and ``resume`` goes on with a
+            limit of its own. With ``phases``, the limit is the whole run's. What a run
+            learns then depends on the machine's speed: leave it 0 for measurements.
         strip_frames: frames of the gait strip.
         torch_threads: torch intra-op threads (1 is fastest for these small problems,
             many times faster than the default on a loaded 2-core machine).
