@@ -178,11 +178,17 @@ def test_compass_gait_study_flags_reach_the_config(capsys):
 def test_summary_line_of_a_run_and_of_a_study(capsys):
     """The last line names a run's result, or a study's success rate and medians."""
     summaries = {
-        "run": {"task": "toy", "solved": True, "solved_at_seconds": 7.5, "iterations": 3,
-                "data_seconds": 9.0},
+        "run": {"task": "toy", "solved": True, "solved_at_seconds": 12.100000000000001,
+                "iterations": 3, "data_seconds": 9.0, "stopped_by_wall_time": False},
         "study": {"task": "toy-study", "success_rate": 0.5, "median_solved_model_seconds": None,
                   "median_seconds_at_success": 12.0, "iterations": 4, "data_seconds": 30.0},
     }  # fmt: skip
+    lines = {
+        "run": "task=toy solved=True solved_at_seconds=12.1 iterations=3 data_seconds=9 "
+        "stopped_by_wall_time=False",
+        "study": "task=toy-study success_rate=0.5 median_solved_model_seconds=None "
+        "median_seconds_at_success=12 iterations=4 data_seconds=30",
+    }
 
     class Result:
         def __init__(self, summary):
@@ -195,7 +201,7 @@ def test_summary_line_of_a_run_and_of_a_study(capsys):
         finally:
             cli.EXPERIMENTS.pop("toy")
         line = capsys.readouterr().out.strip().splitlines()[-1]
-        assert line == " ".join(f"{k}={v}" for k, v in summary.items()), name
+        assert line == lines[name], name
 
 
 def test_module_entry_point_is_the_command_line(capsys):

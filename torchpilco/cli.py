@@ -308,9 +308,16 @@ def _list_experiments() -> str:
 
 
 #: the summary keys printed after a run, and after a study over seeds
-_RUN_KEYS = ("task", "solved", "solved_at_seconds", "iterations", "data_seconds")
+_RUN_KEYS = ("task", "solved", "solved_at_seconds", "iterations", "data_seconds",
+             "stopped_by_wall_time")  # fmt: skip
 _STUDY_KEYS = ("task", "success_rate", "median_solved_model_seconds", "median_seconds_at_success",
                "iterations", "data_seconds")  # fmt: skip
+
+
+def _short(value: Any) -> str:
+    """A summary value for the last line: floats to 6 significant digits (12.1, not
+    12.100000000000001)."""
+    return f"{value:.6g}" if isinstance(value, float) else str(value)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -375,7 +382,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     summary = getattr(result, "summary", None)
     if summary:
         keys = _STUDY_KEYS if "success_rate" in summary else _RUN_KEYS
-        print(" ".join(f"{k}={summary.get(k)}" for k in keys if k in summary))
+        print(" ".join(f"{k}={_short(summary[k])}" for k in keys if k in summary))
     return 0
 
 
