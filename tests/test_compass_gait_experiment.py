@@ -646,6 +646,7 @@ def test_local_study_two_seeds(tmp_path):
     study = json.loads((out / "study.json").read_text())
     assert study["median_solved_model_seconds"] is None
     assert all("solved_model_seconds" in p for p in study["per_seed"])
+    assert [p["stopped_by_wall_time"] for p in study["per_seed"]] == [False, False]
 
 
 _ORPHAN_PARENT = """

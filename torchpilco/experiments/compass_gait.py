@@ -2137,6 +2137,8 @@ def run_study(
             "iterations": sm["iterations"],
             "data_seconds": sm["data_seconds"],
             "wall_seconds": sm["wall_seconds"],
+            # a seed cut short by max_wall_seconds counts as not solved in the median
+            "stopped_by_wall_time": sm.get("stopped_by_wall_time", False),
             "final_successes": sm["final_test"]["successes"],
             "final_mean_distance": float(np.mean(sm["final_test"]["distance"])),
             "final_mean_steps": float(np.mean(sm["final_test"]["steps"])),
