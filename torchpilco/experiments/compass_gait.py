@@ -603,16 +603,10 @@ class CompassGaitConfig:
             raise ValueError(f"initial_random_torque must be in (0, 20] N m, got {a!r}")
         if self.velocity_weight < 0:
             raise ValueError(f"velocity_weight must be non-negative, got {self.velocity_weight}")
-        if not (math.isfinite(self.max_data_seconds) and self.max_data_seconds >= 0):
-            raise ValueError(
-                f"max_data_seconds must be finite and >= 0 (0: no limit), "
-                f"got {self.max_data_seconds}"
-            )
-        if not (math.isfinite(self.max_wall_seconds) and self.max_wall_seconds >= 0):
-            raise ValueError(
-                f"max_wall_seconds must be finite and >= 0 (0: no limit), "
-                f"got {self.max_wall_seconds}"
-            )
+        for name in ("max_data_seconds", "max_wall_seconds"):
+            limit = getattr(self, name)
+            if not (math.isfinite(limit) and limit >= 0):
+                raise ValueError(f"{name} must be finite and >= 0 (0: no limit), got {limit}")
         if self.goal not in ("walk", "stand"):
             raise ValueError(f"goal must be 'walk' or 'stand', got {self.goal!r}")
         if self.goal == "stand" and not self.double_support:
@@ -785,7 +779,7 @@ def _run_phases(config: CompassGaitConfig) -> ExperimentResult:
         out = os.path.join(config.out, f"phase_{k}")
         logger.info("phase %d of %d: to iteration %d, in %s", k, len(phases), end, out)
         wall = config.max_wall_seconds
-        if wall > 0:  # the phases share the run's limit
+        if wall > 0:  # the phases share the run's limit (at least 1 ms: 0 is no limit)
             wall = max(wall - (time.perf_counter() - t_start), 1e-3)
         cfg = dataclasses.replace(phase, out=out, branch=source, max_wall_seconds=wall)
         res = run(cfg)
@@ -1907,13 +1901,17 @@ def run(config: CompassGaitConfig) -> ExperimentResult | StudyResult:
         for r in learner.records:
             _log_walker(rec, learner, r["iteration"], cfg)
 
-    last_end = [time.perf_counter()]  # when the last iteration (or the set-up) ended
-    stopped_by_wall = [False]
+    last_end = time.perf_counter()  # when the last iteration (or the set-up) ended
+    stopped_by_wall = False
 
-    def out_of_time(ahead: float) -> bool:
-        """True (and logged) when ``ahead`` more seconds would end past ``max_wall_seconds``."""
+    def out_of_time(lrn, ahead: float) -> bool:
+        """True (and logged) when an iteration is left and ``ahead`` more seconds would end
+        past ``max_wall_seconds``."""
+        nonlocal stopped_by_wall
+        if cfg.max_wall_seconds <= 0 or lrn.iteration >= cfg.iterations:
+            return False
         elapsed = time.perf_counter() - t_start
-        if cfg.max_wall_seconds <= 0 or elapsed + ahead <= cfg.max_wall_seconds:
+        if elapsed + ahead <= cfg.max_wall_seconds:
             return False
         logger.info(
             "stopping after %.0f s of wall time: an iteration like the last (%.0f s) would "
@@ -1922,10 +1920,11 @@ def run(config: CompassGaitConfig) -> ExperimentResult | StudyResult:
             ahead,
             cfg.max_wall_seconds,
         )
-        stopped_by_wall[0] = True
+        stopped_by_wall = True
         return True
 
     def after(lrn, record) -> bool:
+        nonlocal last_end
         test = evaluate_policy(_policy_fn(lrn), cfg, lrn.cost)
         record["test"] = test
         record["solved"] = bool(test["solved"])
@@ -1945,16 +1944,16 @@ def run(config: CompassGaitConfig) -> ExperimentResult | StudyResult:
         if rec is not None:
             _log_walker(rec, lrn, record["iteration"], cfg)
         now = time.perf_counter()
-        took, last_end[0] = now - last_end[0], now
+        took, last_end = now - last_end, now
         if (cfg.stop_when_solved and record["solved"]) or _over_budget(cfg, lrn):
             return True
-        return lrn.iteration < cfg.iterations and out_of_time(took)
+        return out_of_time(lrn, took)
 
     already_solved = any(r.get("solved") for r in learner.records)
     if (
         not (cfg.stop_when_solved and already_solved)
         and not _over_budget(cfg, learner)
-        and not (learner.iteration < cfg.iterations and out_of_time(0.0))
+        and not out_of_time(learner, 0.0)
     ):
         learner.learn(
             cfg.iterations,
@@ -1971,7 +1970,7 @@ def run(config: CompassGaitConfig) -> ExperimentResult | StudyResult:
     plot_learning_curve([curve], os.path.join(cfg.out, "learning_curve.png"), title=_title(cfg))
     _, final_walk = gait_strip(_policy_fn(learner), cfg, os.path.join(cfg.out, "gait.png"))
     seconds = time.perf_counter() - t_start
-    return _summarize(cfg, learner, initial, curve, final_walk, seconds, stopped_by_wall[0])
+    return _summarize(cfg, learner, initial, curve, final_walk, seconds, stopped_by_wall)
 
 
 def _over_budget(cfg: CompassGaitConfig, learner) -> bool:
