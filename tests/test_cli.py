@@ -225,7 +225,11 @@ def test_preset_flag_sets_the_fields_under_set_and_the_flags(capsys):
     assert "toe_off_impulse=5.0" in out and "velocity_term='hip_speed'" in out
     assert "num_particles=30" in out and "iterations=4" in out
     for command, preset, message in (
-        ("compass-gait", "run", "compass-gait has no preset 'run'; its presets are ['walk']"),
+        (
+            "compass-gait",
+            "run",
+            "compass-gait has no preset 'run'; its presets are ['strong_push', 'walk']",
+        ),
         ("cartpole", "walk", "cartpole has no preset 'walk'; its presets are []"),
     ):
         with pytest.raises(SystemExit) as err:
@@ -417,4 +421,4 @@ def test_the_readmes_main_job_is_a_valid_command(capsys):
     assert args[0] == "compass-gait"
     assert cli.main([*args, "--show-config"]) == 0
     out = capsys.readouterr().out
-    assert "max_wall_seconds=540.0" in out and "toe_off_impulse=5.0" in out
+    assert "max_wall_seconds=540.0" in out and "toe_off_impulse=7.0" in out

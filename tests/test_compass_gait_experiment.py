@@ -1027,6 +1027,15 @@ def test_walk_preset_is_a_valid_configuration():
         CompassGaitConfig.from_preset("run")
 
 
+def test_strong_push_preset_is_the_walk_preset_with_a_stronger_push_off_and_bonus():
+    walk = CompassGaitConfig.from_preset("walk")
+    strong = CompassGaitConfig.from_preset("strong_push", seed=3)
+    strong.validate()
+    assert (strong.toe_off_impulse, strong.exploration, strong.seed) == (7.0, -0.75, 3)
+    a, b = dataclasses.asdict(walk), dataclasses.asdict(strong)
+    assert {k for k in a if a[k] != b[k]} == {"toe_off_impulse", "exploration", "seed"}
+
+
 @pytest.mark.parametrize("particles", [False, True], ids=["moment_matching", "cmaes_particles"])
 def test_smoke_run_of_the_walk_preset(tmp_path, particles):
     """The preset, and the preset with CMA-ES on the strike-input GP's particles (the

@@ -181,13 +181,24 @@ WALK_PRESET: dict[str, str] = {
     "iterations": "10",
 }
 
+#: ``--preset strong_push``: :data:`WALK_PRESET` with a push-off of 7 N s and an
+#: exploration bonus of 0.75 of the cost's spread. It learns the walk from less data, in
+#: more seeds (docs/compass_gait_experiment.md, *A push-off of 7 N s*); with no hip
+#: torque at all its walker falls after 2-9 steps.
+STRONG_PUSH_PRESET: dict[str, str] = {
+    **WALK_PRESET,
+    "toe_off_impulse": "7",
+    "exploration": "-0.75",
+}
+
 
 @dataclass
 class CompassGaitConfig:
     """Settings of the compass gait experiment (see the module docstring).
 
     Named sets of settings (:attr:`PRESETS`, ``torchpilco compass-gait --preset NAME``,
-    :meth:`from_preset`): ``"walk"``, :data:`WALK_PRESET`.
+    :meth:`from_preset`): ``"walk"``, :data:`WALK_PRESET`; ``"strong_push"``,
+    :data:`STRONG_PUSH_PRESET`.
 
     Attributes:
         seed: seed of the run (policy initialisation, random torques, episodes).
@@ -490,7 +501,10 @@ class CompassGaitConfig:
     workers: int = 2
 
     #: name -> settings (field -> value text, as ``--set`` takes them)
-    PRESETS: ClassVar[dict[str, dict[str, str]]] = {"walk": WALK_PRESET}
+    PRESETS: ClassVar[dict[str, dict[str, str]]] = {
+        "walk": WALK_PRESET,
+        "strong_push": STRONG_PUSH_PRESET,
+    }
 
     @classmethod
     def from_preset(cls, name: str, **fields: Any) -> CompassGaitConfig:
