@@ -1996,7 +1996,7 @@ def _title(cfg: CompassGaitConfig) -> str:
 
 
 def _summarize(
-    cfg, learner, initial, curve, final_walk, seconds, stopped_by_wall_time=False
+    cfg, learner, initial, curve, final_walk, seconds, stopped_by_wall_time
 ) -> ExperimentResult:
     records = learner.records
     solved = [r for r in records if r.get("solved")]
@@ -2151,7 +2151,7 @@ def run_study(
             "data_seconds": sm["data_seconds"],
             "wall_seconds": sm["wall_seconds"],
             # a seed cut short by max_wall_seconds counts as not solved in the median
-            "stopped_by_wall_time": sm.get("stopped_by_wall_time", False),
+            "stopped_by_wall_time": sm["stopped_by_wall_time"],
             "final_successes": sm["final_test"]["successes"],
             "final_mean_distance": float(np.mean(sm["final_test"]["distance"])),
             "final_mean_steps": float(np.mean(sm["final_test"]["steps"])),
